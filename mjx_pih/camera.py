@@ -1,0 +1,163 @@
+"""Uncalibrated eye-in-hand pinhole camera and its 2-D hole / peg feature detections (pure JAX).
+
+The camera is rigid with the end-effector; its intrinsics and mounting are drawn per episode
+and never given to the agent. Only *which way pixel distances change* is used downstream
+(``motion.camera_motion_to_hole``), so no calibration is needed anywhere in that path.
+OpenCV convention: camera x right, y down, z along the optical axis.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_pih.env_config import CameraConfig
+
+MM = 1e-3
+
+
+class CameraParams(NamedTuple):
+    """One episode's camera (unknown to the agent)."""
+
+    focal: jax.Array  # (2,) fx, fy in pixels
+    principal: jax.Array  # (2,) cx, cy in pixels
+    rotation: jax.Array  # (3, 3) camera-to-end-effector rotation
+    offset: jax.Array  # (3,) camera position in the end-effector (peg tip) frame, metres
+
+
+class Features(NamedTuple):
+    """Detected features in one image; coordinates are garbage where not ``valid``."""
+
+    peg: jax.Array  # (2,) pixel of the peg tip centre
+    hole: jax.Array  # (2,) pixel of the hole's top centre
+    peg_angle: jax.Array  # () image angle of a peg edge, rad
+    hole_angle: jax.Array  # () image angle of a hole edge, rad
+    valid: jax.Array  # () bool, both features detected
+
+
+def rot_z(angle: jax.Array) -> jax.Array:
+    """Rotation matrix about the world z axis."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.array([[c, -s, zero], [s, c, zero], [zero, zero, one]])
+
+
+def _euler_xyz(angles: jax.Array) -> jax.Array:
+    cx, cy, cz = jnp.cos(angles)
+    sx, sy, sz = jnp.sin(angles)
+    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    ry = jnp.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    rz = jnp.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx
+
+
+def _look_at_tip(offset: jax.Array) -> jax.Array:
+    """Camera-to-EE rotation whose optical axis points from ``offset`` at the peg tip."""
+    forward = -offset / jnp.linalg.norm(offset)
+    right = jnp.array([1.0, 0.0, 0.0])
+    right = right - forward * jnp.dot(right, forward)
+    right = right / jnp.linalg.norm(right)
+    down = jnp.cross(forward, right)
+    return jnp.stack([right, down, forward], axis=1)
+
+
+def sample_camera(key: jax.Array, config: CameraConfig) -> CameraParams:
+    """Draw an episode's camera: focal length, principal point and mounting are random."""
+    k_f, k_a, k_c, k_o, k_r = jax.random.split(key, 5)
+    fx = jax.random.uniform(k_f, (), minval=config.focal_px[0], maxval=config.focal_px[1])
+    aspect = 1.0 + config.aspect_jitter * jax.random.uniform(k_a, (), minval=-1.0, maxval=1.0)
+    centre = jnp.array([config.image_width, config.image_height], jnp.float32) / 2
+    principal = centre + config.principal_jitter_px * jax.random.uniform(
+        k_c, (2,), minval=-1.0, maxval=1.0)
+    offset = (jnp.asarray(config.mount_offset_mm, jnp.float32)
+              + config.mount_offset_jitter_mm * jax.random.uniform(
+                  k_o, (3,), minval=-1.0, maxval=1.0)) * MM
+    jitter = jnp.deg2rad(config.mount_rotation_jitter_deg) * jax.random.uniform(
+        k_r, (3,), minval=-1.0, maxval=1.0)
+    rotation = _look_at_tip(offset) @ _euler_xyz(jitter)
+    return CameraParams(jnp.stack([fx, fx * aspect]), principal, rotation, offset)
+
+
+def _project(cam: CameraParams, r_world_cam: jax.Array, cam_pos: jax.Array, point: jax.Array):
+    p = r_world_cam.T @ (point - cam_pos)
+    depth = p[2]
+    pixel = cam.focal * p[:2] / jnp.where(depth > 1e-6, depth, 1e-6) + cam.principal
+    return pixel, depth > 1e-6
+
+
+def _segment_hits_box(start, end, half_size):
+    """Whether the open segment start→end passes through an axis-aligned box (slab test)."""
+    direction = end - start
+    safe = jnp.where(jnp.abs(direction) > 1e-12, direction, 1e-12)
+    t0 = (-half_size[0] - start) / safe
+    t1 = (half_size[1] - start) / safe
+    t_enter = jnp.max(jnp.minimum(t0, t1))
+    t_exit = jnp.min(jnp.maximum(t0, t1))
+    return (t_enter <= t_exit) & (t_exit > 0.0) & (t_enter < 1.0 - 1e-6)
+
+
+def detect_features(
+    key: jax.Array,
+    cam: CameraParams,
+    config: CameraConfig,
+    tip: jax.Array,
+    peg_yaw: jax.Array,
+    hole_top: jax.Array,
+    hole_yaw: jax.Array,
+    peg_half: float,
+    peg_length: float,
+    hole_half: float,
+) -> Features:
+    """Noisy 2-D detections of the hole and peg features in the current image.
+
+    Args:
+      key: randomness for pixel noise and feature dropout.
+      cam: this episode's camera.
+      config: noise / dropout / image size.
+      tip: (3,) peg tip centre, world frame.
+      peg_yaw: peg yaw (world); the camera turns with it.
+      hole_top: (3,) actual hole top centre, world frame.
+      hole_yaw: actual hole yaw.
+      peg_half, peg_length, hole_half: geometry (metres) for the edge features and occlusion.
+    """
+    r_ee = rot_z(peg_yaw)
+    r_world_cam = r_ee @ cam.rotation
+    cam_pos = tip + r_ee @ cam.offset
+    edge = jnp.array([1.0, 0.0, 0.0])
+    peg_px, peg_ok = _project(cam, r_world_cam, cam_pos, tip)
+    peg_edge_px, _ = _project(cam, r_world_cam, cam_pos, tip + peg_half * (r_ee @ edge))
+    hole_px, hole_ok = _project(cam, r_world_cam, cam_pos, hole_top)
+    hole_edge_px, _ = _project(
+        cam, r_world_cam, cam_pos, hole_top + hole_half * (rot_z(hole_yaw) @ edge))
+
+    k_noise, k_drop = jax.random.split(key)
+    noise = config.pixel_noise_px * jax.random.normal(k_noise, (4, 2))
+    peg_px, peg_edge_px = peg_px + noise[0], peg_edge_px + noise[1]
+    hole_px, hole_edge_px = hole_px + noise[2], hole_edge_px + noise[3]
+
+    size = jnp.array([config.image_width, config.image_height], jnp.float32)
+    in_image = jnp.all((hole_px >= 0) & (hole_px < size)) & jnp.all(
+        (peg_px >= 0) & (peg_px < size))
+    detected = jax.random.uniform(k_drop, (2,)) >= config.dropout_prob
+    valid = peg_ok & hole_ok & in_image & jnp.all(detected)
+    if config.occlusion:
+        # A square hole is found from its visible outline: it is detected while at least
+        # ``min_visible_corners`` of its top corners are not hidden behind the peg (rays
+        # camera → corner tested against the peg box, in the peg frame).
+        start = r_ee.T @ (cam_pos - tip)
+        signs = jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+        corners = hole_top + (rot_z(hole_yaw)[:, :2] @ (hole_half * signs.T)).T
+        ends = (corners - tip) @ r_ee  # rows: r_ee.T @ (corner - tip)
+        lo = jnp.array([peg_half, peg_half, 0.0])
+        hi = jnp.array([peg_half, peg_half, peg_length])
+        hidden = jax.vmap(lambda end: _segment_hits_box(start, end, (lo, hi)))(ends)
+        valid = valid & (jnp.sum(~hidden) >= config.min_visible_corners)
+
+    def angle(a, b):
+        d = b - a
+        return jnp.arctan2(d[1], d[0])
+
+    return Features(peg_px, hole_px, angle(peg_px, peg_edge_px), angle(hole_px, hole_edge_px),
+                    valid)

@@ -1,0 +1,194 @@
+"""The MJX peg-in-hole environment (CPSH scene) with an unknown hole position.
+
+A brax-compatible ``Env``: ``reset(rng)`` draws a task from the training distribution, and
+``reset_task(rng, task)`` starts an episode on a given task; ``step(state, action)`` is pure and
+jittable. Tasks are arrays (see ``mjx_pih.tasks``), so ``jax.vmap`` over (tasks × envs) gives
+one compiled step for any task set. Every step reports, besides o and r, the privileged and the
+camera motion towards the hole m, the wrist force/torque and success (``state.info``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from mjx_pih import camera as camera_lib
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes, wrap_square
+from mjx_pih.scene import cpsh_model
+
+MM = 1e-3
+
+# Keys of ``State.info`` every step fills (besides the env's own bookkeeping).
+INFO_KEYS = ("motion_to_hole", "motion_to_hole_axes", "camera_motion_to_hole",
+             "camera_motion_to_hole_axes", "force_torque", "success")
+
+
+class PegInHoleEnv(Env):
+    """Cuboid peg into a square hole whose actual position (and yaw) is unknown."""
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config = config or EnvConfig()
+        self.mj_model = cpsh_model(config)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._orientation = config.orientation
+        self._max_step = config.max_step_mm * MM
+        self._max_yaw_step = float(np.deg2rad(config.max_yaw_step_deg))
+        self._start = np.zeros(self.mj_model.nq, np.float32)
+        self._start[2] = config.start_height_mm * MM
+        self._peg_half = config.peg_size_mm * MM / 2
+        self._hole_half = self._peg_half + config.clearance_mm * MM
+        self._depth = config.hole_depth_mm * MM
+        self._success_z = -config.success_depth_mm * MM
+        self._ft_noise = np.repeat(np.asarray(config.ft_noise_std, np.float32), 3)
+        self._ft_bias = np.repeat(np.asarray(config.ft_bias_std, np.float32), 3)
+
+    # --- brax Env API -------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return self.config.obs_size
+
+    @property
+    def action_size(self) -> int:
+        return self.config.action_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        """Start an episode on a task drawn from the training distribution (uniform ±δ)."""
+        key_task, key_reset = jax.random.split(rng)
+        return self.reset_task(key_reset, self.sample_task(key_task))
+
+    def sample_task(self, rng: jax.Array) -> jax.Array:
+        """One task (dx, dy, dθ) from the training distribution."""
+        key_xy, key_yaw = jax.random.split(rng)
+        delta = self.config.train_offset_mm * MM
+        xy = jax.random.uniform(key_xy, (2,), minval=-delta, maxval=delta)
+        yaw_range = np.deg2rad(self.config.yaw_range_deg) if self._orientation else 0.0
+        yaw = jax.random.uniform(key_yaw, (1,), minval=-yaw_range, maxval=yaw_range)
+        return jnp.concatenate([xy, yaw])
+
+    def reset_task(self, rng: jax.Array, task: jax.Array) -> State:
+        """Start an episode on ``task`` = (dx, dy, dθ): peg 10 mm above the estimated hole.
+
+        Needs no physics call: every output derives from ``qpos``, and the first
+        ``mjx.step`` computes the rest of the data.
+        """
+        task = jnp.asarray(task, jnp.float32)
+        key_cam, key_feat, key_bias, key_next = jax.random.split(rng, 4)
+        qpos = jnp.asarray(self._start)
+        half_yaw = task[2] / 2
+        data = mjx.make_data(self.mjx_model).replace(
+            qpos=qpos,
+            ctrl=qpos,
+            mocap_pos=jnp.array([[task[0], task[1], 0.0]]),
+            mocap_quat=jnp.array([[jnp.cos(half_yaw), 0.0, 0.0, jnp.sin(half_yaw)]]),
+        )
+        cam = camera_lib.sample_camera(key_cam, self.config.camera)
+        features = self._detect(key_feat, cam, qpos, task)
+        ft_bias = self._ft_bias * jax.random.normal(key_bias, (6,))
+        zero = jnp.zeros((), jnp.float32)
+        n_axes = self.action_size
+        info = {
+            "task": task,
+            "rng": key_next,
+            "camera": cam,
+            "features": features,
+            "ft_bias": ft_bias,
+            "step_count": jnp.zeros((), jnp.int32),
+            "motion_to_hole": zero,
+            "motion_to_hole_axes": jnp.zeros((n_axes,), jnp.float32),
+            "camera_motion_to_hole": zero,
+            "camera_motion_to_hole_axes": jnp.zeros((n_axes,), jnp.float32),
+            "force_torque": ft_bias,
+            "success": zero,
+        }
+        metrics = {"success": zero, "nonfinite_reset": zero}
+        return State(data, self._obs(qpos), self._reward(qpos, task), zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One action: servo horizontally by (Δx, Δy[, Δθ]), then vertically by Δz."""
+        info = state.info
+        task = info["task"]
+        key_feat, key_ft, key_reset, key_next = jax.random.split(info["rng"], 4)
+        action = jnp.clip(action, -1.0, 1.0)
+        data = state.pipeline_state
+        q_before = data.qpos
+
+        horizontal = q_before.at[:2].add(action[:2] * self._max_step)
+        if self._orientation:
+            horizontal = horizontal.at[3].add(action[3] * self._max_yaw_step)
+        data = self._servo(data, horizontal)
+        vertical = data.qpos.at[2].add(action[2] * self._max_step)
+        data = self._servo(data, vertical)
+        qpos = data.qpos
+
+        features = self._detect(key_feat, info["camera"], qpos, task)
+        hole_point = jnp.array([task[0], task[1], -self._depth])
+        if self._orientation:
+            axes = motion_to_hole_axes(q_before[:3], qpos[:3], hole_point, q_before[3], qpos[3],
+                                       task[2], self.config.yaw_motion_scale)
+            moved = jnp.abs(jnp.stack([
+                qpos[0] - q_before[0], qpos[1] - q_before[1],
+                wrap_square(qpos[3] - q_before[3]) * self.config.yaw_motion_scale]))
+        else:
+            axes = motion_to_hole_axes(q_before[:3], qpos[:3], hole_point)
+            moved = jnp.abs(qpos[:2] - q_before[:2])
+        # The z sign needs only the known hole height, so the camera path reuses it.
+        camera_axes = camera_motion_to_hole_axes(info["features"], features, moved, axes[2])
+        # MuJoCo's force/torque sensor reads what the end-effector exerts on the peg; report
+        # the environment's wrench on the peg (pressing down reads +z), tared, noisy, biased.
+        wrench = -data.sensordata[:6]
+        ft = wrench + info["ft_bias"] + self._ft_noise * jax.random.normal(key_ft, (6,))
+        success = (qpos[2] <= self._success_z).astype(jnp.float32)
+        step_count = info["step_count"] + 1
+        done = jnp.maximum(success, (step_count >= self.config.episode_length).astype(jnp.float32))
+
+        new_info = dict(
+            info, rng=key_next, features=features, step_count=step_count,
+            motion_to_hole=jnp.sum(axes), motion_to_hole_axes=axes,
+            camera_motion_to_hole=jnp.sum(camera_axes), camera_motion_to_hole_axes=camera_axes,
+            force_torque=ft, success=success)
+        stepped = state.replace(
+            pipeline_state=data, obs=self._obs(qpos), reward=self._reward(qpos, task),
+            done=done, info=new_info, metrics=dict(state.metrics, success=success))
+
+        # A physics blow-up restarts this env's episode on its task; neighbours are untouched.
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        fresh = self.reset_task(key_reset, task)
+        fresh = fresh.replace(metrics=dict(fresh.metrics, nonfinite_reset=jnp.float32(1.0)))
+        stepped = stepped.replace(
+            metrics=dict(stepped.metrics, nonfinite_reset=jnp.float32(0.0)))
+        return jax.tree.map(lambda new, ok: jnp.where(finite, ok, new), fresh, stepped)
+
+    # --- internals --------------------------------------------------------------------
+    def _servo(self, data: mjx.Data, target: jax.Array) -> mjx.Data:
+        data = data.replace(ctrl=target)
+        return jax.lax.fori_loop(
+            0, self.config.substeps_per_phase, lambda _, d: mjx.step(self.mjx_model, d), data)
+
+    def _obs(self, qpos: jax.Array) -> jax.Array:
+        # Estimated hole = world origin: the peg pose *is* the pose relative to it.
+        return qpos[: self.observation_size]
+
+    def _reward(self, qpos: jax.Array, task: jax.Array) -> jax.Array:
+        """r = −‖p_peg − p_actual_hole‖ (paper Eq. 1), hole point at the hole's bottom."""
+        hole_point = jnp.array([task[0], task[1], -self._depth])
+        return -jnp.linalg.norm(qpos[:3] - hole_point)
+
+    def _detect(self, key, cam, qpos, task) -> camera_lib.Features:
+        peg_yaw = qpos[3] if self._orientation else jnp.zeros(())
+        hole_top = jnp.array([task[0], task[1], 0.0])
+        return camera_lib.detect_features(
+            key, cam, self.config.camera, qpos[:3], peg_yaw, hole_top, task[2],
+            self._peg_half, self.config.peg_length_mm * MM, self._hole_half)
+
+
+def tile_tasks(tasks, envs_per_task: int) -> jax.Array:
+    """(tasks, 3) → (tasks · envs_per_task, 3): the flat batch layout of tasks × envs."""
+    return jnp.repeat(jnp.asarray(tasks, jnp.float32), envs_per_task, axis=0)

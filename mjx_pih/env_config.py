@@ -1,0 +1,195 @@
+"""Configuration of the peg-in-hole environment.
+
+Configs are in millimetres and degrees (what people type and read); the env converts them to
+metres and radians once, at construction.
+
+Choices not fixed by the paper or SPEC.md, and why:
+
+* The robot is a position-controlled Cartesian servo (three slide joints, plus a yaw hinge in
+  the orientation variant) with gravity compensated by its controller, so gravity is off and a
+  tared wrist F/T sensor reads ~0 in free space.
+* Each phase of an action (horizontal, then vertical, paper §IV-A1) servoes to
+  *measured pose + Δ*: a blocked peg therefore presses with at most kp · 2 mm, and the z target
+  is released to the measured height during the horizontal phase, so the peg does not drag
+  across the plate.
+* Contacts are stiffened for millimetre work (MuJoCo's default solimp width is 1 mm and its
+  solref 20 ms, which let a 10 mm peg sink 0.25 mm into the plate and 0.6 mm into a wall).
+  With ``solref=(4 ms, 1)`` and ``solimp=(0.99, 0.999, 0.05 mm)`` the peg rests within 0.01 mm
+  of the plate surface and a sideways push inside the hole stops at the 0.5 mm clearance.
+  Measured capture range: a peg up to 0.6 mm off the hole axis (0.1 mm over the clearance)
+  slides in by compliance; 0.7 mm off it stays on the plate.
+* The reward's hole point is the hole's *bottom* centre (r is maximal when fully inserted).
+* Motion towards the hole (Eq. 3) adds a yaw term in metres: ``yaw_motion_scale`` metres per
+  radian, chosen so a full yaw step counts like a full translation step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+VARIANTS = ("position", "orientation")
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """Eye-in-hand pinhole camera whose intrinsics and mounting are unknown to the agent.
+
+    Every episode draws a new camera from these ranges; nothing of it is observed.
+    """
+
+    image_width: int = 320
+    """Image width in pixels (features outside the image are not detected)."""
+    image_height: int = 240
+    """Image height in pixels."""
+    focal_px: tuple[float, float] = (250.0, 450.0)
+    """Range of the focal length in pixels (fx; fy = fx · aspect)."""
+    aspect_jitter: float = 0.05
+    """fy / fx is drawn from 1 ± this."""
+    principal_jitter_px: float = 20.0
+    """Principal point is the image centre ± this (uniform, per axis)."""
+    mount_offset_mm: tuple[float, float, float] = (0.0, -10.0, 130.0)
+    """Nominal camera position in the end-effector (peg-tip) frame; it looks at the peg tip."""
+    mount_offset_jitter_mm: float = 3.0
+    """Each mount-offset coordinate is nominal ± this (uniform)."""
+    mount_rotation_jitter_deg: float = 3.0
+    """Small random mounting rotation (roll, pitch, yaw each ± this)."""
+    pixel_noise_px: float = 0.5
+    """Standard deviation of the Gaussian noise on each detected feature coordinate."""
+    dropout_prob: float = 0.02
+    """Probability that a feature is not detected in a frame (besides true occlusion)."""
+    occlusion: bool = True
+    """Whether the peg can hide the hole from the camera."""
+    min_visible_corners: int = 2
+    """The hole is detected while at least this many of its 4 top corners are visible."""
+
+    def __post_init__(self):
+        lo, hi = self.focal_px
+        if not 0 < lo <= hi:
+            raise ValueError(f"focal_px must be a range 0 < lo <= hi, got {self.focal_px}")
+        if not 0.0 <= self.dropout_prob < 1.0:
+            raise ValueError(f"dropout_prob must be in [0, 1), got {self.dropout_prob}")
+        if self.pixel_noise_px < 0:
+            raise ValueError(f"pixel_noise_px must be >= 0, got {self.pixel_noise_px}")
+        if self.image_width <= 0 or self.image_height <= 0:
+            raise ValueError("image size must be positive")
+        if not 1 <= self.min_visible_corners <= 4:
+            raise ValueError(f"min_visible_corners must be in 1..4, got {self.min_visible_corners}")
+        if self.mount_offset_mm[2] <= 0:
+            raise ValueError("the camera must be mounted above the peg tip (mount z > 0)")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Cuboid-peg / square-hole (CPSH) peg-in-hole task with an unknown hole position."""
+
+    variant: str = "position"
+    """'position' (task = hole offset dx, dy) or 'orientation' (also a hole yaw error dθ)."""
+    peg_size_mm: float = 10.0
+    """Side of the square peg cross-section."""
+    peg_length_mm: float = 30.0
+    """Length of the peg below the wrist F/T sensor."""
+    clearance_mm: float = 0.5
+    """Gap between peg and hole wall on each side (hole side = peg side + 2 · clearance)."""
+    hole_depth_mm: float = 10.0
+    """Depth of the (blind) hole = plate thickness above the hole floor."""
+    max_offset_mm: float = 50.0
+    """Largest hole offset (per axis) any task may have; the plate is sized from it."""
+    plate_margin_mm: float = 10.0
+    """Solid plate beyond the peg's footprint at the largest offset."""
+    start_height_mm: float = 10.0
+    """Peg tip height above the estimated hole at the start of an episode."""
+    max_step_mm: float = 2.0
+    """Action bound: |Δx|, |Δy|, |Δz| <= this (policy outputs in [-1, 1] are scaled by it)."""
+    max_yaw_step_deg: float = 2.0
+    """Action bound on Δθz in the orientation variant."""
+    episode_length: int = 50
+    """Steps per episode (trajectory); an episode also ends on success."""
+    success_depth_mm: float = 5.0
+    """Success when the peg tip is at least this far below the hole's top surface."""
+    train_offset_mm: float = 4.0
+    """±δ: training and in-distribution test offsets lie in [-δ, δ]² (paper: 4 mm)."""
+    yaw_range_deg: float = 15.0
+    """Hole yaw error range ±, orientation variant."""
+    timestep: float = 0.002
+    """Physics timestep in seconds."""
+    substeps_per_phase: int = 16
+    """Physics steps in each of the two phases (horizontal, vertical) of one action.
+
+    16 × 2 ms: a 2 mm step in free space has settled to < 0.1 mm (see benchmarks/)."""
+    servo_kp: float = 2000.0
+    """Stiffness of the translational position servos in N/m."""
+    yaw_kp: float = 2.0
+    """Stiffness of the yaw servo in N·m/rad."""
+    yaw_armature: float = 1e-4
+    """Rotor inertia of the yaw joint, kg·m² (keeps the yaw servo as fast as the slides)."""
+    moving_mass_kg: float = 0.1
+    """Mass of end-effector + peg; servo damping is set for critical damping with it."""
+    friction: float = 0.5
+    """Sliding friction coefficient between peg and plate."""
+    contact_solref: tuple[float, float] = (0.004, 1.0)
+    """MuJoCo contact solref (time constant s, damping ratio)."""
+    contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.00005)
+    """MuJoCo contact solimp (dmin, dmax, width m)."""
+    solver_iterations: int = 4
+    """Newton solver iterations per physics step."""
+    ls_iterations: int = 6
+    """Line-search iterations per solver iteration."""
+    ft_noise_std: tuple[float, float] = (0.05, 0.002)
+    """Per-reading Gaussian noise std of the F/T sensor: (force N, torque N·m)."""
+    ft_bias_std: tuple[float, float] = (0.1, 0.004)
+    """Per-episode constant bias std of the F/T sensor: (force N, torque N·m)."""
+    yaw_motion_scale: float = 2.0 / 2.0 * 180.0 / math.pi * 1e-3
+    """Metres of motion-towards-the-hole per radian of yaw (default: 2° counts as 2 mm)."""
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+    """The eye-in-hand camera used for camera m."""
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
+        positive = ("peg_size_mm", "peg_length_mm", "hole_depth_mm", "max_step_mm",
+                    "timestep", "servo_kp", "moving_mass_kg", "start_height_mm")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.clearance_mm > 0:
+            raise ValueError(
+                f"clearance_mm must be > 0 (the peg must fit the hole), got {self.clearance_mm}")
+        if self.episode_length < 1 or self.substeps_per_phase < 1:
+            raise ValueError("episode_length and substeps_per_phase must be >= 1")
+        if not 0 < self.success_depth_mm < self.hole_depth_mm:
+            raise ValueError(
+                f"success_depth_mm must be in (0, hole_depth_mm={self.hole_depth_mm}), "
+                f"got {self.success_depth_mm}")
+        if not 0 < self.train_offset_mm <= self.max_offset_mm:
+            raise ValueError(
+                f"train_offset_mm must be in (0, max_offset_mm={self.max_offset_mm}], "
+                f"got {self.train_offset_mm}")
+        if self.plate_margin_mm < self.peg_size_mm / 2:
+            raise ValueError(
+                f"plate_margin_mm={self.plate_margin_mm} leaves the peg partly off the plate "
+                f"at the largest offset; use >= peg_size_mm / 2 = {self.peg_size_mm / 2}")
+        if self.variant == "orientation" and not 0 < self.yaw_range_deg < 45:
+            raise ValueError(f"yaw_range_deg must be in (0, 45), got {self.yaw_range_deg}")
+        if self.contact_solref[0] < 2 * self.timestep:
+            raise ValueError(
+                f"contact_solref time constant {self.contact_solref[0]} s must be >= 2 · "
+                f"timestep ({2 * self.timestep} s) or contacts are unstable")
+
+    # Derived sizes (metres), computed once, never traced.
+    @property
+    def orientation(self) -> bool:
+        return self.variant == "orientation"
+
+    @property
+    def obs_size(self) -> int:
+        return 4 if self.orientation else 3
+
+    @property
+    def action_size(self) -> int:
+        return 4 if self.orientation else 3
+
+    @property
+    def plate_half_extent_mm(self) -> float:
+        """Half side of the plate: the peg is over solid plate for every offset <= max."""
+        return self.max_offset_mm + self.peg_size_mm / 2 + self.plate_margin_mm

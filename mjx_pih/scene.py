@@ -1,0 +1,90 @@
+"""MJCF of the cuboid-peg / square-hole (CPSH) scene, built from an EnvConfig.
+
+Frames: the world frame is the robot frame, with its origin at the *estimated* hole (top
+surface centre). The plate is a mocap body placed at the *actual* hole per env, so tasks are
+data (``mocap_pos``/``mocap_quat``), not model copies. The end-effector body sits at the world
+origin, so its slide-joint ``qpos`` is directly the peg tip position in world coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+
+from mjx_pih.env_config import EnvConfig
+
+MM = 1e-3
+PLATE_BASE_MM = 5.0  # thickness of the hole floor / plate base below the hole
+
+
+def cpsh_xml(config: EnvConfig) -> str:
+    """MJCF string of the CPSH scene for ``config``."""
+    peg = config.peg_size_mm * MM / 2  # peg half side
+    hole = peg + config.clearance_mm * MM  # hole half side
+    half = config.plate_half_extent_mm * MM
+    depth = config.hole_depth_mm * MM
+    base = PLATE_BASE_MM * MM
+    wall = half - hole  # width of the x walls (full plate length in y)
+    wall_c = hole + wall / 2
+    peg_len = config.peg_length_mm * MM
+    kv = 2.0 * math.sqrt(config.servo_kp * config.moving_mass_kg)
+    yaw_inertia = config.yaw_armature
+    yaw_kv = 2.0 * math.sqrt(config.yaw_kp * yaw_inertia)
+    ee_mass = 0.1 * config.moving_mass_kg
+    peg_mass = config.moving_mass_kg - ee_mass
+    solref = " ".join(f"{v:g}" for v in config.contact_solref)
+    solimp = " ".join(f"{v:g}" for v in config.contact_solimp)
+    yaw_joint = (
+        f'<joint name="yaw" type="hinge" axis="0 0 1" armature="{yaw_inertia:g}"/>'
+        if config.orientation else "")
+    yaw_actuator = (
+        f'<position name="servo_yaw" joint="yaw" kp="{config.yaw_kp:g}" kv="{yaw_kv:g}"/>'
+        if config.orientation else "")
+    return f"""
+<mujoco model="cpsh">
+  <option timestep="{config.timestep:g}" gravity="0 0 0" integrator="implicitfast"
+          iterations="{config.solver_iterations}" ls_iterations="{config.ls_iterations}"/>
+  <default>
+    <geom type="box" solref="{solref}" solimp="{solimp}" friction="{config.friction:g} 0.005 0.0001"
+          rgba="0.6 0.6 0.65 1"/>
+  </default>
+  <worldbody>
+    <light pos="0 0 0.5" dir="0 0 -1"/>
+    <body name="plate" mocap="true">
+      <geom name="hole_floor" size="{half:g} {half:g} {base / 2:g}" pos="0 0 {-depth - base / 2:g}"/>
+      <geom name="wall_xp" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{wall_c:g} 0 {-depth / 2:g}"/>
+      <geom name="wall_xn" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{-wall_c:g} 0 {-depth / 2:g}"/>
+      <geom name="wall_yp" size="{hole:g} {wall / 2:g} {depth / 2:g}" pos="0 {wall_c:g} {-depth / 2:g}"/>
+      <geom name="wall_yn" size="{hole:g} {wall / 2:g} {depth / 2:g}" pos="0 {-wall_c:g} {-depth / 2:g}"/>
+    </body>
+    <body name="end_effector">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      {yaw_joint}
+      <inertial pos="0 0 {peg_len + 0.01:g}" mass="{ee_mass:g}" diaginertia="1e-6 1e-6 1e-6"/>
+      <body name="peg">
+        <geom name="peg" size="{peg:g} {peg:g} {peg_len / 2:g}" pos="0 0 {peg_len / 2:g}"
+              mass="{peg_mass:g}" rgba="0.8 0.5 0.2 1"/>
+        <site name="wrist_ft" pos="0 0 {peg_len:g}"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <position name="servo_x" joint="x" kp="{config.servo_kp:g}" kv="{kv:g}"/>
+    <position name="servo_y" joint="y" kp="{config.servo_kp:g}" kv="{kv:g}"/>
+    <position name="servo_z" joint="z" kp="{config.servo_kp:g}" kv="{kv:g}"/>
+    {yaw_actuator}
+  </actuator>
+  <sensor>
+    <force name="wrist_force" site="wrist_ft"/>
+    <torque name="wrist_torque" site="wrist_ft"/>
+  </sensor>
+</mujoco>
+"""
+
+
+def cpsh_model(config: EnvConfig) -> mujoco.MjModel:
+    """Compiled classic-MuJoCo model of the CPSH scene."""
+    return mujoco.MjModel.from_xml_string(cpsh_xml(config))

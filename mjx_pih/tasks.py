@@ -1,0 +1,125 @@
+"""Task sets: actual hole offsets (dx, dy) and yaw error dθ relative to the estimated hole.
+
+A task set is a float32 array of shape ``(n_tasks, 3)`` holding ``(dx [m], dy [m], dθ [rad])``
+(dθ = 0 in the position variant). Sets are built on the host, deterministically from a seed,
+and passed to the env as data, so one compiled step serves any set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjx_pih.env_config import EnvConfig
+
+MM = 1e-3
+TASK_DIM = 3
+
+# Seed streams, so that train / test / OOD sets from one seed never share draws.
+_TRAIN, _TEST, _OOD, _OOD_ADAPT = 0, 1, 2, 3
+
+
+def _rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), stream])
+
+
+def _yaw(config: EnvConfig, rng: np.random.Generator, n: int) -> np.ndarray:
+    if not config.orientation:
+        return np.zeros(n)
+    return np.deg2rad(rng.uniform(-config.yaw_range_deg, config.yaw_range_deg, n))
+
+
+def _in_distribution(config: EnvConfig, n: int, seed: int, stream: int) -> np.ndarray:
+    rng = _rng(seed, stream)
+    xy = rng.uniform(-config.train_offset_mm, config.train_offset_mm, (n, 2)) * MM
+    return np.column_stack([xy, _yaw(config, rng, n)]).astype(np.float32)
+
+
+def training_tasks(config: EnvConfig, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` training tasks, offsets uniform in [-δ, δ]² (δ = config.train_offset_mm)."""
+    return _in_distribution(config, _positive(n), seed, _TRAIN)
+
+
+def test_tasks(config: EnvConfig, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` in-distribution test tasks: same distribution as training, other draws."""
+    return _in_distribution(config, _positive(n), seed, _TEST)
+
+
+test_tasks.__test__ = False  # a task-set builder, not a pytest test
+
+
+def ood_tasks(
+    config: EnvConfig, n: int, seed: int = 0, low_mm: float = 5.0, high_mm: float = 8.0
+) -> np.ndarray:
+    """``n`` out-of-distribution tasks with max(|dx|, |dy|) uniform in [low_mm, high_mm].
+
+    The max-norm keeps every task outside the training square [-δ, δ]² when low_mm > δ.
+    """
+    if not config.train_offset_mm < low_mm <= high_mm <= config.max_offset_mm:
+        raise ValueError(
+            f"OOD range must satisfy train_offset_mm={config.train_offset_mm} < low_mm <= "
+            f"high_mm <= max_offset_mm={config.max_offset_mm}; got [{low_mm}, {high_mm}]")
+    rng = _rng(seed, _OOD)
+    n = _positive(n)
+    radius = rng.uniform(low_mm, high_mm, n)
+    along = rng.uniform(-1.0, 1.0, n) * radius
+    side = rng.integers(0, 4, n)  # which side of the square ring: +x, -x, +y, -y
+    sign = np.where(side % 2 == 0, 1.0, -1.0)
+    dx = np.where(side < 2, sign * radius, along)
+    dy = np.where(side < 2, along, sign * radius)
+    return np.column_stack([dx * MM, dy * MM, _yaw(config, rng, n)]).astype(np.float32)
+
+
+def ood_adaptation_tasks(
+    config: EnvConfig,
+    radii_mm: tuple[float, ...] = (10.0, 20.0, 30.0, 40.0),
+    per_radius: int = 4,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tasks at Euclidean offsets ``radii_mm`` from the estimated hole, random directions.
+
+    Returns:
+      tasks: ``(len(radii_mm) * per_radius, 3)``.
+      radius_mm: ``(len(radii_mm) * per_radius,)`` the radius of each task.
+    """
+    radii = np.asarray(radii_mm, dtype=np.float64)
+    if np.any(radii <= config.train_offset_mm) or np.any(radii > config.max_offset_mm):
+        raise ValueError(
+            f"OOD adaptation radii must lie in ({config.train_offset_mm}, "
+            f"{config.max_offset_mm}] mm; got {radii_mm}")
+    rng = _rng(seed, _OOD_ADAPT)
+    radius = np.repeat(radii, _positive(per_radius))
+    angle = rng.uniform(0.0, 2 * np.pi, radius.size)
+    tasks = np.column_stack([
+        radius * np.cos(angle) * MM, radius * np.sin(angle) * MM,
+        _yaw(config, rng, radius.size)])
+    return tasks.astype(np.float32), radius.astype(np.float32)
+
+
+def check_tasks(config: EnvConfig, tasks) -> np.ndarray:
+    """Validate a concrete task set on the host; returns it as float32 ``(n, 3)``.
+
+    Raises:
+      ValueError: wrong shape, non-finite values, an offset beyond ``config.max_offset_mm``
+        (the plate would not cover it), or a yaw error in the position variant.
+    """
+    tasks = np.asarray(tasks, dtype=np.float32)
+    if tasks.ndim != 2 or tasks.shape[1] != TASK_DIM:
+        raise ValueError(f"tasks must have shape (n_tasks, {TASK_DIM}), got {tasks.shape}")
+    if not np.all(np.isfinite(tasks)):
+        raise ValueError("tasks contain non-finite values")
+    worst = float(np.max(np.abs(tasks[:, :2]), initial=0.0)) / MM
+    if worst > config.max_offset_mm * (1 + 1e-5):
+        raise ValueError(
+            f"a task's hole offset of {worst:.2f} mm lies beyond max_offset_mm="
+            f"{config.max_offset_mm} (the plate is not built for it; raise max_offset_mm)")
+    if not config.orientation and np.any(tasks[:, 2] != 0):
+        raise ValueError("tasks carry a yaw error but the env variant is 'position'")
+    if np.any(np.abs(tasks[:, 2]) >= np.pi / 4):
+        raise ValueError("a task's yaw error is >= 45° (the square hole is 90° symmetric)")
+    return tasks
+
+
+def _positive(n: int) -> int:
+    if int(n) < 1:
+        raise ValueError(f"number of tasks must be >= 1, got {n}")
+    return int(n)

@@ -1,0 +1,205 @@
+"""Physics facts of the MJX CPSH env; compiled functions are shared per module."""
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pih import tasks as tasks_lib
+from mjx_pih.env import INFO_KEYS, PegInHoleEnv
+from mjx_pih.env_config import EnvConfig
+
+MM = 1e-3
+DOWN = (0.0, 0.0, -1.0)
+TRACES = collections.Counter()
+
+# One batch of scenarios: hole offsets (mm) relative to the estimated hole, peg starts above
+# the estimated hole. Within clearance (0.5 mm) the peg goes in; beyond it, it stays on top.
+SCENARIOS = np.array([[0.0, 0.0], [0.3, -0.2], [1.0, 0.0], [2.0, 2.0],
+                      [0.0, -3.0], [4.0, 4.0], [-1.5, 0.5], [10.0, 0.0]]) * MM
+INSERTS = np.array([True, True, False, False, False, False, False, False])
+
+
+def _tasks(xy):
+    return jnp.asarray(np.column_stack([xy, np.zeros(len(xy))]), jnp.float32)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PegInHoleEnv(EnvConfig())
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    def counted_step(state, action):
+        TRACES["step"] += 1
+        return env.step(state, action)
+
+    def counted_reset(key, task):
+        TRACES["reset"] += 1
+        return env.reset_task(key, task)
+
+    return jax.jit(jax.vmap(counted_reset)), jax.jit(jax.vmap(counted_step))
+
+
+def _run(fns, tasks, actions, key=0):
+    reset, step = fns
+    n = tasks.shape[0]
+    state = reset(jax.random.split(jax.random.PRNGKey(key), n), tasks)
+    for a in actions:
+        state = step(state, jnp.broadcast_to(jnp.asarray(a, jnp.float32), (n, 3)))
+    return state
+
+
+@pytest.fixture(scope="module")
+def pressed(fns):
+    """Every scenario after 8 full downward actions."""
+    return _run(fns, _tasks(SCENARIOS), [DOWN] * 8)
+
+
+def _wrench(state):
+    return np.asarray(state.info["force_torque"] - state.info["ft_bias"])
+
+
+def test_aligned_inserts_offset_stays_on_plate(pressed):
+    z = np.asarray(pressed.obs[:, 2]) / MM
+    success = np.asarray(pressed.info["success"]).astype(bool)
+    np.testing.assert_array_equal(success, INSERTS)
+    assert np.all(z[INSERTS] <= -5.0)
+    # Blocked pegs rest on the plate surface (z = 0) within 0.05 mm.
+    np.testing.assert_allclose(z[~INSERTS], 0.0, atol=0.05)
+    np.testing.assert_array_equal(np.asarray(pressed.done).astype(bool), INSERTS)
+
+
+def test_pressing_on_plate_reads_upward_force(pressed):
+    wrench = _wrench(pressed)[~INSERTS]
+    # Servo at 2000 N/m pushing 2 mm below the surface: ~4 N upward on the peg.
+    assert np.all((wrench[:, 2] > 3.0) & (wrench[:, 2] < 5.0)), wrench[:, 2]
+    assert np.all(np.abs(wrench[:, :2]) < 0.4)
+    # Sign and axis: the plate pushes up under the side of the peg away from the hole, so the
+    # torque about the wrist (30 mm above the tip) is r × F with r pointing to that side.
+    torque = _wrench(pressed)[:, 3:]
+    assert torque[2, 1] > 0.006  # hole at +x: contact under -x, τ_y = -r_x F_z > 0
+    assert torque[6, 1] < -0.006  # hole at -x
+    assert torque[4, 0] > 0.006  # hole at -y: contact under +y, τ_x = r_y F_z > 0
+
+
+def test_wall_blocks_sideways_inside_hole(fns, pressed):
+    _, step = fns
+    pushed = step(pressed, jnp.tile(jnp.array([[1.0, 0.0, 0.0]]), (len(SCENARIOS), 1)))
+    x = np.asarray(pushed.obs[:, 0] - pressed.obs[:, 0]) / MM
+    # In the hole: stopped by the wall at the 0.5 mm clearance (+ what the start offset allows).
+    assert x[0] <= 0.55 and x[0] > 0.3
+    # On the plate, the same action slides the peg the full 2 mm.
+    np.testing.assert_allclose(x[~INSERTS], 2.0, atol=0.1)
+
+
+def test_free_space_settles_and_reads_no_force(fns):
+    state = _run(fns, _tasks(SCENARIOS), [(1.0, -0.5, -0.25)])
+    moved = np.asarray(state.obs) / MM - np.array([0.0, 0.0, 10.0])
+    # The peg reaches its target to within 0.1 mm in free space.
+    np.testing.assert_allclose(moved, np.tile([2.0, -1.0, -0.5], (len(SCENARIOS), 1)), atol=0.1)
+    wrench = _wrench(state)
+    assert np.all(np.abs(wrench[:, :3]) < 0.3) and np.all(np.abs(wrench[:, 3:]) < 0.015)
+
+
+def test_obs_identical_across_tasks_reward_differs(fns):
+    reset, step = fns
+    tasks = _tasks(SCENARIOS)
+    keys = jnp.tile(jax.random.PRNGKey(7)[None], (len(SCENARIOS), 1))
+    state = reset(keys, tasks)
+    state = step(state, jnp.tile(jnp.array([[0.4, 0.8, -1.0]]), (len(SCENARIOS), 1)))
+    obs = np.asarray(state.obs)
+    np.testing.assert_array_equal(obs, np.tile(obs[:1], (len(SCENARIOS), 1)))
+    reward = np.asarray(state.reward)
+    assert len(np.unique(reward)) == len(SCENARIOS)
+    # r = -|p_peg - p_hole| with the hole point at the hole's bottom.
+    hole = np.column_stack([SCENARIOS, np.full(len(SCENARIOS), -10 * MM)])
+    np.testing.assert_allclose(reward, -np.linalg.norm(obs - hole, axis=1), rtol=1e-5)
+
+
+def test_every_step_reports_all_signals(pressed):
+    for key in INFO_KEYS:
+        assert key in pressed.info
+        assert np.all(np.isfinite(np.asarray(pressed.info[key])))
+    assert pressed.info["force_torque"].shape == (len(SCENARIOS), 6)
+    assert pressed.info["motion_to_hole_axes"].shape == (len(SCENARIOS), 3)
+
+
+def test_step_motion_matches_kinematics(fns):
+    reset, step = fns
+    tasks = _tasks(SCENARIOS)
+    state = reset(jax.random.split(jax.random.PRNGKey(1), len(SCENARIOS)), tasks)
+    nxt = step(state, jnp.tile(jnp.array([[1.0, 1.0, -1.0]]), (len(SCENARIOS), 1)))
+    moved = np.asarray(nxt.obs - state.obs)
+    hole = np.column_stack([SCENARIOS, np.full(len(SCENARIOS), -10 * MM)])
+    before, after = np.asarray(state.obs), np.asarray(nxt.obs)
+    expected = np.sign(np.abs(before - hole) - np.abs(after - hole)) * np.abs(moved)
+    np.testing.assert_allclose(nxt.info["motion_to_hole_axes"], expected, atol=1e-7)
+    np.testing.assert_allclose(nxt.info["motion_to_hole"], expected.sum(1), atol=1e-7)
+
+
+def test_nonfinite_env_is_reset_and_counted(fns):
+    reset, step = fns
+    tasks = _tasks(SCENARIOS)
+    state = reset(jax.random.split(jax.random.PRNGKey(2), len(SCENARIOS)), tasks)
+    state = step(state, jnp.tile(jnp.array([[0.5, 0.5, -1.0]]), (len(SCENARIOS), 1)))
+    action = jnp.tile(jnp.array([[0.3, -0.3, -1.0]]), (len(SCENARIOS), 1))
+    clean = step(state, action)
+    data = state.pipeline_state
+    poisoned = state.replace(pipeline_state=data.replace(qvel=data.qvel.at[3].set(jnp.nan)))
+    out = step(poisoned, action)
+    np.testing.assert_array_equal(np.asarray(out.metrics["nonfinite_reset"]),
+                                  np.eye(len(SCENARIOS))[3])
+    np.testing.assert_allclose(np.asarray(out.obs[3]), [0.0, 0.0, 10 * MM], atol=1e-9)
+    assert int(out.info["step_count"][3]) == 0
+    assert np.all(np.isfinite(np.asarray(out.pipeline_state.qvel)))
+    keep = np.arange(len(SCENARIOS)) != 3
+    np.testing.assert_array_equal(np.asarray(out.obs)[keep], np.asarray(clean.obs)[keep])
+    np.testing.assert_array_equal(np.asarray(out.reward)[keep], np.asarray(clean.reward)[keep])
+    # The restarted env steps on normally.
+    again = step(out, action)
+    assert np.all(np.isfinite(np.asarray(again.obs)))
+    assert float(again.metrics["nonfinite_reset"].sum()) == 0
+
+
+def test_thousand_tasks_no_nan_and_no_retrace(env):
+    counter = collections.Counter()
+
+    def counted(state, action):
+        counter["step"] += 1
+        return env.step(state, action)
+
+    reset = jax.jit(jax.vmap(env.reset_task))
+    step = jax.jit(jax.vmap(counted))
+    cfg = env.config
+    n = 1024
+    key = jax.random.PRNGKey(0)
+    for i, tasks in enumerate([tasks_lib.training_tasks(cfg, n, seed=0),
+                               tasks_lib.ood_tasks(cfg, n, seed=1, high_mm=40.0)]):
+        state = reset(jax.random.split(jax.random.fold_in(key, i), n), jnp.asarray(tasks))
+        for t in range(2):
+            action = jax.random.uniform(jax.random.fold_in(key, 10 * i + t), (n, 3),
+                                        minval=-1.0, maxval=1.0)
+            state = step(state, action)
+        for leaf in [state.obs, state.reward, state.info["motion_to_hole"],
+                     state.info["camera_motion_to_hole"], state.info["force_torque"]]:
+            assert np.all(np.isfinite(np.asarray(leaf)))
+        assert float(state.metrics["nonfinite_reset"].sum()) == 0
+    assert counter["step"] == 1  # a new task set reuses the compiled step
+
+
+def test_task_change_does_not_retrace(fns):
+    _run(fns, _tasks(SCENARIOS), [DOWN])
+    before = dict(TRACES)
+    _run(fns, _tasks(SCENARIOS[::-1] * 0.5), [DOWN, DOWN])
+    assert dict(TRACES) == before and before["step"] == 1 and before["reset"] == 1
+
+
+def test_brax_reset_samples_training_distribution(env):
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 256))
+    task = np.asarray(state.info["task"])
+    assert np.all(np.abs(task[:, :2]) <= 4 * MM) and task[:, :2].std() > 1.5 * MM
+    assert np.all(task[:, 2] == 0)

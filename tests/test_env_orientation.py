@@ -1,0 +1,58 @@
+"""Orientation variant: yaw in o, 4-D action, θ term in m, yaw-misaligned pegs are blocked."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pih.env import PegInHoleEnv
+from mjx_pih.env_config import EnvConfig
+
+DEG = np.pi / 180
+MM = 1e-3
+# Hole yaw error per env; the peg starts at the estimated yaw (0).
+HOLE_YAW = np.array([0.0, 10.0, 10.0, -10.0]) * DEG
+TURN = np.array([0.0, 0.0, 1.0, 1.0])  # yaw action for the first 5 steps (2° each)
+
+
+@pytest.fixture(scope="module")
+def rollout():
+    env = PegInHoleEnv(EnvConfig(variant="orientation"))
+    assert env.observation_size == 4 and env.action_size == 4
+    reset, step = jax.jit(jax.vmap(env.reset_task)), jax.jit(jax.vmap(env.step))
+    tasks = jnp.asarray(np.column_stack([np.zeros((4, 2)), HOLE_YAW]), jnp.float32)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4), tasks)
+    turn = jnp.asarray(np.column_stack([np.zeros((4, 3)), TURN]), jnp.float32)
+    first = step(state, turn)
+    state = first
+    for _ in range(4):
+        state = step(state, turn)
+    turned = state
+    down = jnp.tile(jnp.array([[0.0, 0.0, -1.0, 0.0]]), (4, 1))
+    for _ in range(8):
+        state = step(state, down)
+    return first, turned, state
+
+
+def test_yaw_is_observed_and_servoed(rollout):
+    _, turned, _ = rollout
+    # Each 2° step settles within ~0.07° (like the slides within 0.1 mm): 5 steps ≈ 9.7°.
+    np.testing.assert_allclose(np.asarray(turned.obs[:, 3]) / DEG, [0, 0, 10, 10], atol=0.5)
+
+
+def test_yaw_term_of_m(rollout):
+    first, _, _ = rollout
+    yaw_term = np.asarray(first.info["motion_to_hole_axes"][:, 3])
+    scale = EnvConfig().yaw_motion_scale
+    assert yaw_term[2] == pytest.approx(2 * DEG * scale, rel=0.1)  # turned towards the hole
+    assert yaw_term[3] == pytest.approx(-2 * DEG * scale, rel=0.1)  # turned away
+    np.testing.assert_allclose(yaw_term[:2], 0.0, atol=1e-6)
+    cam = np.asarray(first.info["camera_motion_to_hole_axes"])
+    assert cam.shape == (4, 4)
+
+
+def test_only_yaw_aligned_pegs_insert(rollout):
+    _, _, final = rollout
+    np.testing.assert_array_equal(np.asarray(final.info["success"]), [1, 0, 1, 0])
+    z = np.asarray(final.obs[:, 2]) / MM
+    np.testing.assert_allclose(z[[1, 3]], 0.0, atol=0.1)  # 10° / 20° off: on the plate

@@ -1,0 +1,91 @@
+"""Task-set builders and configuration errors."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mjx_pih import tasks as tasks_lib
+from mjx_pih.env_config import CameraConfig, EnvConfig
+
+MM = 1e-3
+
+
+def test_builders_are_deterministic_and_in_range():
+    cfg = EnvConfig()
+    train = tasks_lib.training_tasks(cfg, 40, seed=3)
+    np.testing.assert_array_equal(train, tasks_lib.training_tasks(cfg, 40, seed=3))
+    test = tasks_lib.test_tasks(cfg, 40, seed=3)
+    assert not np.allclose(train, test)
+    assert train.shape == (40, 3) and train.dtype == np.float32
+    assert np.all(np.abs(train[:, :2]) <= 4 * MM) and np.all(np.abs(test[:, :2]) <= 4 * MM)
+    assert np.all(train[:, 2] == 0)  # position variant: no yaw error
+    ood = tasks_lib.ood_tasks(cfg, 200, seed=3)
+    cheb = np.max(np.abs(ood[:, :2]), axis=1) / MM
+    assert np.all((cheb >= 5 - 1e-4) & (cheb <= 8 + 1e-4))
+    adapt, radius = tasks_lib.ood_adaptation_tasks(cfg, per_radius=5, seed=1)
+    np.testing.assert_allclose(np.linalg.norm(adapt[:, :2], axis=1) / MM, radius, rtol=1e-5)
+    assert sorted(set(radius.tolist())) == [10, 20, 30, 40]
+
+
+def test_orientation_tasks_have_yaw_within_range():
+    cfg = EnvConfig(variant="orientation")
+    train = tasks_lib.training_tasks(cfg, 500)
+    yaw = np.rad2deg(train[:, 2])
+    assert np.all(np.abs(yaw) <= 15) and yaw.std() > 5
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"clearance_mm": -0.1}, "clearance_mm"),
+    ({"clearance_mm": 0.0}, "clearance_mm"),
+    ({"variant": "tilted"}, "unknown variant"),
+    ({"success_depth_mm": 12.0}, "success_depth_mm"),
+    ({"train_offset_mm": 60.0}, "train_offset_mm"),
+    ({"plate_margin_mm": 1.0}, "plate_margin_mm"),
+    ({"substeps_per_phase": 0}, "substeps_per_phase"),
+    ({"timestep": 0.004}, "solref"),
+    ({"variant": "orientation", "yaw_range_deg": 50.0}, "yaw_range_deg"),
+    ({"peg_size_mm": 0.0}, "peg_size_mm"),
+])
+def test_bad_env_config_raises(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        EnvConfig(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"focal_px": (500.0, 100.0)}, "focal_px"),
+    ({"dropout_prob": 1.0}, "dropout_prob"),
+    ({"pixel_noise_px": -1.0}, "pixel_noise_px"),
+    ({"mount_offset_mm": (0.0, 0.0, -5.0)}, "above"),
+    ({"min_visible_corners": 5}, "min_visible_corners"),
+])
+def test_bad_camera_config_raises(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CameraConfig(**kwargs)
+
+
+def test_check_tasks_errors():
+    cfg = EnvConfig(max_offset_mm=20.0)
+    good = tasks_lib.training_tasks(cfg, 4)
+    np.testing.assert_array_equal(tasks_lib.check_tasks(cfg, good), good)
+    with pytest.raises(ValueError, match="beyond max_offset_mm"):
+        tasks_lib.check_tasks(cfg, np.array([[25 * MM, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        tasks_lib.check_tasks(cfg, np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="non-finite"):
+        tasks_lib.check_tasks(cfg, np.array([[np.nan, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="yaw"):
+        tasks_lib.check_tasks(cfg, np.array([[0.0, 0.0, 0.1]]))
+    with pytest.raises(ValueError, match="OOD adaptation radii"):
+        tasks_lib.ood_adaptation_tasks(cfg, radii_mm=(10.0, 30.0))
+    with pytest.raises(ValueError, match="OOD range"):
+        tasks_lib.ood_tasks(cfg, 4, low_mm=3.0)
+    with pytest.raises(ValueError, match=">= 1"):
+        tasks_lib.training_tasks(cfg, 0)
+
+
+def test_plate_covers_largest_offset():
+    cfg = EnvConfig()
+    assert cfg.plate_half_extent_mm >= cfg.max_offset_mm + cfg.peg_size_mm / 2
+    bigger = dataclasses.replace(cfg, max_offset_mm=80.0)
+    assert bigger.plate_half_extent_mm > cfg.plate_half_extent_mm
