@@ -104,16 +104,6 @@ def scene_facts(config: EnvConfig, max_substeps: int = 30) -> dict:
     }
 
 
-def _time(fn, *args, repeats: int):
-    out = fn(*args)
-    jax.block_until_ready(out)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t0) / repeats
-
-
 def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
     env = PegInHoleEnv(config)
     tasks = jnp.asarray(tasks_lib.training_tasks(config, batch, seed=0))
@@ -135,10 +125,7 @@ def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
             state = step_c(state, actions[t])
         return state
 
-    t0 = time.perf_counter()
-    final = jax.block_until_ready(run_env(state))
-    env_time = time.perf_counter() - t0
-    # Second, warm pass over the same actions is the measurement.
+    jax.block_until_ready(run_env(state))  # warm-up pass
     t0 = time.perf_counter()
     final = jax.block_until_ready(run_env(state))
     env_time = time.perf_counter() - t0
@@ -155,7 +142,16 @@ def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
     t0 = time.perf_counter()
     bare_c = bare_j.lower(state.pipeline_state).compile()
     bare_compile = time.perf_counter() - t0
-    bare_time = _time(bare_c, final.pipeline_state, repeats=steps)
+    # Chained from the same start as the env run, so both see the same contact history.
+    def run_bare(data):
+        for _ in range(steps):
+            data = bare_c(data)
+        return data
+
+    jax.block_until_ready(run_bare(state.pipeline_state))  # warm-up pass
+    t0 = time.perf_counter()
+    jax.block_until_ready(run_bare(state.pipeline_state))
+    bare_time = (time.perf_counter() - t0) / steps
 
     env_sps = batch * steps / env_time
     bare_sps = batch / bare_time

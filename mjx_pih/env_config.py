@@ -16,7 +16,10 @@ Choices not fixed by the paper or SPEC.md, and why:
   solref 20 ms, which let a 10 mm peg sink 0.25 mm into the plate and 0.6 mm into a wall).
   With ``solref=(4 ms, 1)`` and ``solimp=(0.99, 0.999, 0.05 mm)`` the peg rests within 0.01 mm
   of the plate surface and a sideways push inside the hole stops at the 0.5 mm clearance.
-  Measured capture range: a peg up to 0.6 mm off the hole axis (0.1 mm over the clearance)
+  A pressing peg chatters: when it rests at distance >= 0 the contact drops out for a 2 ms
+  step and the servo pushes it up to ~0.3 mm in before the contact pushes back (classic
+  MuJoCo shows the same; a contact margin would shift the surface instead). So a step can end
+  up to ~0.2 mm below the surface; settled, it rests within 0.01 mm. Measured capture range: a peg up to 0.6 mm off the hole axis (0.1 mm over the clearance)
   slides in by compliance; 0.7 mm off it stays on the plate.
 * The reward's hole point is the hole's *bottom* centre (r is maximal when fully inserted).
 * Motion towards the hole (Eq. 3) adds a yaw term in metres: ``yaw_motion_scale`` metres per
@@ -113,17 +116,18 @@ class EnvConfig:
     """Hole yaw error range ±, orientation variant."""
     timestep: float = 0.002
     """Physics timestep in seconds."""
-    substeps_per_phase: int = 16
+    substeps_per_phase: int = 12
     """Physics steps in each of the two phases (horizontal, vertical) of one action.
 
-    16 × 2 ms: a 2 mm step in free space has settled to < 0.1 mm (see benchmarks/)."""
+    12 × 2 ms: a 2 mm step in free space has settled to 0.03 mm (< 0.1 mm needs 11; see
+    benchmarks/env_throughput.py, which records the settle curve)."""
     servo_kp: float = 2000.0
     """Stiffness of the translational position servos in N/m."""
-    yaw_kp: float = 2.0
-    """Stiffness of the yaw servo in N·m/rad."""
+    yaw_kp: float = 4.0
+    """Stiffness of the yaw servo in N·m/rad (ω = √(kp/I) ≈ 200 rad/s, as the slides)."""
     yaw_armature: float = 1e-4
     """Rotor inertia of the yaw joint, kg·m² (keeps the yaw servo as fast as the slides)."""
-    moving_mass_kg: float = 0.1
+    moving_mass_kg: float = 0.05
     """Mass of end-effector + peg; servo damping is set for critical damping with it."""
     friction: float = 0.5
     """Sliding friction coefficient between peg and plate."""

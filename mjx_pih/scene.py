@@ -1,5 +1,9 @@
 """MJCF of the cuboid-peg / square-hole (CPSH) scene, built from an EnvConfig.
 
+The hole's floor is a joint limit on z at -depth rather than a colliding box: the same stop
+for the peg (the plate top is above it everywhere) at one constraint row instead of a
+box-box pair (its geom stays, visual only, for rendering).
+
 Frames: the world frame is the robot frame, with its origin at the *estimated* hole (top
 surface centre). The plate is a mocap body placed at the *actual* hole per env, so tasks are
 data (``mocap_pos``/``mocap_quat``), not model copies. The end-effector body sits at the world
@@ -52,7 +56,8 @@ def cpsh_xml(config: EnvConfig) -> str:
   <worldbody>
     <light pos="0 0 0.5" dir="0 0 -1"/>
     <body name="plate" mocap="true">
-      <geom name="hole_floor" size="{half:g} {half:g} {base / 2:g}" pos="0 0 {-depth - base / 2:g}"/>
+      <geom name="hole_floor" size="{half:g} {half:g} {base / 2:g}" pos="0 0 {-depth - base / 2:g}"
+            contype="0" conaffinity="0"/>
       <geom name="wall_xp" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{wall_c:g} 0 {-depth / 2:g}"/>
       <geom name="wall_xn" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{-wall_c:g} 0 {-depth / 2:g}"/>
       <geom name="wall_yp" size="{hole:g} {wall / 2:g} {depth / 2:g}" pos="0 {wall_c:g} {-depth / 2:g}"/>
@@ -61,7 +66,8 @@ def cpsh_xml(config: EnvConfig) -> str:
     <body name="end_effector">
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="z" type="slide" axis="0 0 1"/>
+      <joint name="z" type="slide" axis="0 0 1" limited="true" range="{-depth:g} 1"
+             solreflimit="{solref}" solimplimit="{solimp}"/>
       {yaw_joint}
       <inertial pos="0 0 {peg_len + 0.01:g}" mass="{ee_mass:g}" diaginertia="1e-6 1e-6 1e-6"/>
       <body name="peg">

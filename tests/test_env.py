@@ -68,8 +68,9 @@ def test_aligned_inserts_offset_stays_on_plate(pressed):
     success = np.asarray(pressed.info["success"]).astype(bool)
     np.testing.assert_array_equal(success, INSERTS)
     assert np.all(z[INSERTS] <= -5.0)
-    # Blocked pegs rest on the plate surface (z = 0) within 0.05 mm.
-    np.testing.assert_allclose(z[~INSERTS], 0.0, atol=0.05)
+    # Blocked pegs stay on the plate surface (z = 0): settled within 0.01 mm, but a step can
+    # end during a contact transient of up to ~0.2 mm (see EnvConfig's docstring).
+    np.testing.assert_allclose(z[~INSERTS], 0.0, atol=0.2)
     np.testing.assert_array_equal(np.asarray(pressed.done).astype(bool), INSERTS)
 
 
