@@ -2,8 +2,8 @@
 
 Measures, for each batch size:
   * env: agent steps/s of ``jit(vmap(env.step))`` (two phases × substeps of physics each);
-  * bare: the same number of ``mjx.step`` calls on the same model and data, nothing else
-    (the ceiling for this scene);
+  * bare: the same ``mjx.step`` calls on the same model, start data and servo targets (so the
+    same contacts and solver work), and nothing else: the ceiling for this scene;
 and once: classic MuJoCo stepping the same scene, same substeps, on one CPU core.
 Also records the scene facts that chose the substeps and solver settings (classic MuJoCo,
 same physics as MJX to ~1e-5 mm): settle error of a 2 mm free-space move after each number
@@ -131,21 +131,29 @@ def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
     env_time = time.perf_counter() - t0
     resets = float(final.metrics["nonfinite_reset"].sum())
 
+    # Ceiling: the same mjx.step calls with the same servo targets from the same actions
+    # (so the same contacts and solver work), and nothing else of the env.
     substeps = 2 * config.substeps_per_phase
     model = env.mjx_model
+    max_step = config.max_step_mm * MM
 
-    def bare(data):
-        return jax.lax.fori_loop(
-            0, substeps, lambda _, d: jax.vmap(mjx.step, in_axes=(None, 0))(model, d), data)
+    def servo(data, target):
+        data = data.replace(ctrl=target)
+        return jax.lax.fori_loop(0, config.substeps_per_phase,
+                                 lambda _, d: mjx.step(model, d), data)
 
-    bare_j = jax.jit(bare)
+    def physics_only(data, action):
+        data = servo(data, data.qpos.at[:2].add(action[:2] * max_step))
+        return servo(data, data.qpos.at[2].add(action[2] * max_step))
+
+    bare_j = jax.jit(jax.vmap(physics_only))
     t0 = time.perf_counter()
-    bare_c = bare_j.lower(state.pipeline_state).compile()
+    bare_c = bare_j.lower(state.pipeline_state, actions[0]).compile()
     bare_compile = time.perf_counter() - t0
-    # Chained from the same start as the env run, so both see the same contact history.
+
     def run_bare(data):
-        for _ in range(steps):
-            data = bare_c(data)
+        for t in range(steps):
+            data = bare_c(data, actions[t])
         return data
 
     jax.block_until_ready(run_bare(state.pipeline_state))  # warm-up pass
