@@ -1,0 +1,71 @@
+"""PEARL + SAC losses (pure functions, params first, returning a scalar and metrics).
+
+SAC form: twin Q with target networks and a learned temperature α (Haarnoja et al. 2018b),
+rather than oyster's separate V network. The encoder is trained by the critic loss plus the
+KL term only (PEARL §4.2, oyster ``_take_step``); the actor and temperature losses see
+``stop_gradient(z)``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjx_pih.pearl.networks import PearlNetworks, sample_action
+from mjx_pih.pearl.posterior import Gaussian, kl_to_prior, product_of_gaussians, sample
+
+
+def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
+                target_entropy: float):
+    """Loss functions of one PEARL gradient step over a meta-batch of tasks."""
+
+    def posterior(encoder_params, context: jax.Array) -> Gaussian:
+        """(tasks, n, feat) context → per-task posterior (tasks, latent)."""
+        mean, var = networks.encoder.apply(encoder_params, context)
+        return product_of_gaussians(mean, var)
+
+    def critic_loss(encoder_and_q, target_q, policy_params, log_alpha, context, batch, key):
+        """Soft Bellman error of Q₁, Q₂ (grads into Q and encoder) + kl_weight · Σ KL.
+
+        Args:
+          encoder_and_q: {"encoder": ..., "q": ...} — the parameters this loss trains.
+          context: (tasks, n_ctx, feat) context features per task.
+          batch: Transition with (tasks, batch, ...) leaves, reward already scaled.
+        """
+        k_z, k_next = jax.random.split(key)
+        post = posterior(encoder_and_q["encoder"], context)
+        z = sample(k_z, post)  # (tasks, latent), gradient flows to the encoder
+        n = batch.obs.shape[1]
+        z_batch = jnp.repeat(z[:, None], n, axis=1)
+        q = networks.q.apply(encoder_and_q["q"], batch.obs, batch.action, z_batch)
+        z_next = jax.lax.stop_gradient(z_batch)
+        mean, log_std = networks.policy.apply(policy_params, batch.next_obs, z_next)
+        next_action, next_log_prob = sample_action(k_next, mean, log_std)
+        next_q = networks.q.apply(target_q, batch.next_obs, next_action, z_next)
+        alpha = jnp.exp(log_alpha)
+        soft_next = jnp.min(next_q, axis=-1) - alpha * next_log_prob
+        target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.done) * soft_next)
+        bellman = jnp.mean(jnp.sum((q - target[..., None]) ** 2, axis=-1)) * 0.5
+        kl = jnp.sum(kl_to_prior(post))
+        loss = bellman + kl_weight * kl
+        return loss, {"critic_loss": bellman, "kl": kl, "q_mean": jnp.mean(q),
+                      "z": jax.lax.stop_gradient(z),
+                      "posterior_variance": jnp.mean(post.variance)}
+
+    def actor_loss(policy_params, q_params, log_alpha, obs, z, key):
+        """E[α log π(a|o,z) − min Q(o,a,z)] with z = stop_gradient(z) (tasks, latent)."""
+        z = jax.lax.stop_gradient(z)
+        z_batch = jnp.repeat(z[:, None], obs.shape[1], axis=1)
+        mean, log_std = networks.policy.apply(policy_params, obs, z_batch)
+        action, log_prob = sample_action(key, mean, log_std)
+        q = jnp.min(networks.q.apply(q_params, obs, action, z_batch), axis=-1)
+        alpha = jax.lax.stop_gradient(jnp.exp(log_alpha))
+        loss = jnp.mean(alpha * log_prob - q)
+        return loss, {"actor_loss": loss, "entropy": -jnp.mean(log_prob),
+                      "log_prob": jax.lax.stop_gradient(log_prob)}
+
+    def alpha_loss(log_alpha, log_prob):
+        """Temperature loss −log α · (log π + target entropy) (SAC, Eq. 18)."""
+        return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
+
+    return posterior, critic_loss, actor_loss, alpha_loss
