@@ -59,6 +59,11 @@ class PegInHoleEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
+    @property
+    def unit(self) -> float:
+        """Metres of one full action step: the natural scale of o and m for learners."""
+        return self._max_step
+
     def reset(self, rng: jax.Array) -> State:
         """Start an episode on a task drawn from the training distribution (uniform ±δ)."""
         key_task, key_reset = jax.random.split(rng)

@@ -1,0 +1,80 @@
+"""Adaptation to a task from its own context (paper §V-A), as one batched, jitted rollout.
+
+* trajectory-based: the first trajectory uses z ~ prior; after each trajectory ends
+  (success or episode length) the posterior is recomputed from all context so far and z
+  resampled;
+* single-transition: the posterior is recomputed (and z resampled) after every step.
+
+Actions are the policy's mean (deterministic). Every trial's first success step is returned,
+so success rate against cumulative adaptation steps is ``mean(first_success <= k)``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_pih.pearl.context import Transition, context_features
+from mjx_pih.pearl.posterior import prior, product_of_gaussians, sample
+from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
+
+MODES = ("single", "trajectory")
+
+
+class AdaptationResult(NamedTuple):
+    first_success: jax.Array  # (trials,) cumulative step of the first success; steps + 1 if none
+    posterior_updates: jax.Array  # (trials,) how often the posterior was recomputed
+    returns: jax.Array  # (trials,) sum of rewards r over all steps
+
+
+def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
+          trials_per_task: int = 1) -> AdaptationResult:
+    """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task."""
+    if mode not in MODES:
+        raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+    env, config, scales = trainer.env, trainer.config, trainer.scales
+    motion_key = MOTION_KEYS[config.motion_source]
+    env_tasks = jnp.repeat(jnp.asarray(tasks, jnp.float32), trials_per_task, axis=0)
+    n = env_tasks.shape[0]
+    k_reset, k_z, k_scan = jax.random.split(key, 3)
+    first = reset_batch(env, k_reset, env_tasks)
+    obs_size, act_size = env.observation_size, env.action_size
+    context = Transition(jnp.zeros((n, steps, obs_size)), jnp.zeros((n, steps, act_size)),
+                         jnp.zeros((n, steps)), jnp.zeros((n, steps)),
+                         jnp.zeros((n, steps, obs_size)), jnp.zeros((n, steps)))
+    z = sample(k_z, prior(config.latent_size, (n,)))
+    zeros = jnp.zeros((n,), jnp.int32)
+
+    def body(carry, inputs):
+        state, context, mask, z, first_success, updates, returns = carry
+        t, k = inputs
+        mean, _ = trainer.networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
+        action = jnp.tanh(mean)
+        nxt = jax.vmap(env.step)(state, action)
+        step = transition(state, action, nxt, motion_key)
+        context = jax.tree.map(lambda c, x: c.at[:, t].set(x), context, step)
+        mask = mask.at[:, t].set(1.0)
+        update = jnp.ones((n,), bool) if mode == "single" else nxt.done > 0
+        f_mean, f_var = trainer.networks.encoder.apply(
+            params["encoder"],
+            context_features(config.variant, context, scales["obs"], scales["signal"]))
+        z = jnp.where(update[:, None], sample(k, product_of_gaussians(f_mean, f_var, mask)), z)
+        solved = (nxt.info["success"] > 0) & (first_success > steps)
+        first_success = jnp.where(solved, t + 1, first_success)
+        carry = (auto_reset(first, nxt), context, mask, z, first_success,
+                 updates + update.astype(jnp.int32), returns + nxt.reward)
+        return carry, None
+
+    init = (first, context, jnp.zeros((n, steps)), z, jnp.full((n,), steps + 1, jnp.int32),
+            zeros, jnp.zeros((n,)))
+    (_, _, _, _, first_success, updates, returns), _ = jax.lax.scan(
+        body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))
+    return AdaptationResult(first_success, updates, returns)
+
+
+def success_curve(result: AdaptationResult, steps: int) -> jax.Array:
+    """Success rate after k = 1..steps cumulative adaptation steps."""
+    k = jnp.arange(1, steps + 1)
+    return jnp.mean(result.first_success[None, :] <= k[:, None], axis=1)

@@ -1,0 +1,110 @@
+"""Configuration of PEARL meta-training, with presets for the named runs.
+
+Choices not fixed by the paper or SPEC.md (oyster's defaults where it has one):
+
+* SAC form: twin Q + target networks + learned temperature (modern SAC), no V network.
+  (Measuring it against oyster's V-network form is still owed; see the issue notes.)
+* Scales: observations and the context signal are divided by the action bound (2 mm), so a
+  full step is 1; rewards are multiplied by ``reward_scale`` per metre (r ∈ [-2, 0] at 100).
+* Every iteration each training task collects ``prior_episodes`` episodes per env with
+  z ~ prior (into the RL and the encoder buffer, which holds only this iteration's prior
+  data, as oyster's) and ``posterior_episodes`` with z ~ posterior (RL buffer only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjx_pih.pearl.context import VARIANTS
+
+MOTION_SOURCES = ("privileged", "camera")
+
+
+@dataclasses.dataclass(frozen=True)
+class PearlConfig:
+    """Meta-training hyperparameters."""
+
+    variant: str = "MP"
+    """Context variant: OP (o,a,o',r; reward r), MP (o,a,o',m; reward r), MR (o,a,o',m; reward m)."""
+    motion_source: str = "privileged"
+    """Which m enters the context in training: 'privileged' (sim) or 'camera'."""
+    latent_size: int = 2
+    """Size of z: 2 for position uncertainty, 5 with orientation uncertainty."""
+    hidden: tuple[int, ...] = (200, 200, 200)
+    """Hidden layers of encoder, policy and Q networks."""
+    num_train_tasks: int = 16
+    """Training tasks (hole offsets) meta-trained on."""
+    envs_per_task: int = 4
+    """Parallel envs per training task during collection."""
+    prior_episodes: int = 1
+    """Episodes per env per iteration collected with z ~ prior."""
+    posterior_episodes: int = 1
+    """Episodes per env per iteration collected with z ~ posterior."""
+    grad_steps: int = 100
+    """Gradient steps per iteration."""
+    meta_batch: int = 16
+    """Tasks per gradient step."""
+    batch_size: int = 256
+    """RL transitions per task per gradient step."""
+    context_batch: int = 100
+    """Context transitions per task per gradient step (oyster: embedding_batch_size)."""
+    replay_capacity: int = 20_000
+    """RL replay capacity per task."""
+    learning_rate: float = 3e-4
+    """Adam learning rate of all networks (oyster: 3e-4)."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.005
+    """Polyak rate of the target Q networks."""
+    kl_weight: float = 0.1
+    """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1)."""
+    reward_scale: float = 100.0
+    """SAC reward = signal [m] · reward_scale."""
+    iterations: int = 50
+    """Training iterations (each: collection + grad_steps updates)."""
+    seed: int = 0
+    """Base seed (task sets and training)."""
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
+        if self.motion_source not in MOTION_SOURCES:
+            raise ValueError(f"motion_source must be one of {MOTION_SOURCES}, got "
+                             f"{self.motion_source!r}")
+        for name in ("latent_size", "num_train_tasks", "envs_per_task", "grad_steps",
+                     "meta_batch", "batch_size", "context_batch", "replay_capacity",
+                     "iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.prior_episodes < 1 or self.posterior_episodes < 0:
+            raise ValueError("prior_episodes must be >= 1 and posterior_episodes >= 0")
+        if self.meta_batch > self.num_train_tasks:
+            raise ValueError(f"meta_batch={self.meta_batch} exceeds num_train_tasks="
+                             f"{self.num_train_tasks}")
+        if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
+            raise ValueError("gamma must be in (0, 1) and tau in (0, 1]")
+        if self.learning_rate <= 0 or self.kl_weight < 0 or self.reward_scale <= 0:
+            raise ValueError("learning_rate and reward_scale must be > 0, kl_weight >= 0")
+
+
+PRESETS = {
+    # A CPU-sized run: finishes in minutes on 2 cores.
+    "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=40, meta_batch=8,
+                         batch_size=128, context_batch=64, replay_capacity=5_000,
+                         iterations=10),
+    # The GPU run of the issue: many tasks and envs, many updates per iteration.
+    "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=500,
+                         meta_batch=16, batch_size=256, context_batch=100,
+                         replay_capacity=50_000, iterations=60),
+}
+
+
+def preset(name: str, **overrides) -> PearlConfig:
+    """A named preset with field overrides; unknown names and fields raise ValueError."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(PearlConfig)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise ValueError(f"unknown PearlConfig fields: {sorted(unknown)}")
+    return dataclasses.replace(PRESETS[name], **overrides)

@@ -1,0 +1,222 @@
+"""Host-side training loop (not jitted): runs the jitted iteration, evaluates, logs, checkpoints.
+
+Run directory layout::
+
+    run_dir/config.json       the PearlConfig and EnvConfig of the run
+    run_dir/metrics.csv       one row per iteration (training + adaptation metrics)
+    run_dir/tb/               TensorBoard events (if tensorboardX is installed)
+    run_dir/checkpoints/N/    orbax checkpoints (atomic: written to a temp dir, then renamed)
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from mjx_pih import tasks as tasks_lib
+from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.pearl.train import TrainingState, make_trainer
+
+
+class TrainingDiverged(RuntimeError):
+    """Non-finite losses or parameters; the last good checkpoint is kept."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopOptions:
+    """What the host loop does around the jitted iterations."""
+
+    checkpoint_every: int = 5
+    """Save a checkpoint every this many iterations (and after the last)."""
+    eval_every: int = 1
+    """Evaluate adaptation every this many iterations (and after the last)."""
+    eval_steps: int = 100
+    """Cumulative adaptation steps of the basic evaluation (single-transition)."""
+    eval_trials: int = 2
+    """Trials per task of the basic evaluation."""
+    num_test_tasks: int = 8
+    """In-distribution test tasks evaluated during training."""
+    max_to_keep: int = 3
+    """Checkpoints kept on disk."""
+    progress: bool = True
+    """Print a progress line per iteration."""
+    fault_at_iteration: int | None = None
+    """Testing only: poison the params with NaN after this iteration."""
+
+
+def _finite(tree) -> bool:
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree)
+               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
+
+
+def _evaluate(trainer, params, tasks, key, options):
+    result = adapt(trainer, params, tasks, key, options.eval_steps, "single",
+                   options.eval_trials)
+    return jnp.mean(result.first_success <= options.eval_steps)
+
+
+def default_task_sets(env, config: PearlConfig, num_test_tasks: int):
+    """Training and in-distribution test tasks of the peg-in-hole env for ``config.seed``."""
+    return (tasks_lib.training_tasks(env.config, config.num_train_tasks, config.seed),
+            tasks_lib.test_tasks(env.config, num_test_tasks, config.seed))
+
+
+def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
+          options: LoopOptions | None = None, train_tasks=None,
+          test_tasks=None) -> dict[str, Any]:
+    """Meta-train PEARL on ``env``; returns the final metrics row.
+
+    ``train_tasks`` / ``test_tasks`` default to the peg-in-hole sets (``default_task_sets``).
+
+    Raises:
+      TrainingDiverged: a loss or parameter became non-finite (names the iteration).
+      FileExistsError: ``run_dir`` holds a run and ``resume`` is False.
+    """
+    options = options or LoopOptions()
+    ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
+    if not resume and os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):
+        raise FileExistsError(f"{run_dir} already holds a run; pass resume=True (--resume) "
+                              "or choose another run dir")
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump({"pearl": dataclasses.asdict(config), "env": dataclasses.asdict(env.config)},
+                  f, indent=2)
+
+    if train_tasks is None or test_tasks is None:
+        train_tasks, test_tasks = default_task_sets(env, config, options.num_test_tasks)
+    test_tasks = jnp.asarray(test_tasks)
+    trainer = make_trainer(env, config, train_tasks)
+    init = jax.jit(trainer.init)
+    iteration = jax.jit(trainer.iteration)
+    evaluate = jax.jit(lambda p, t, k: _evaluate(trainer, p, t, k, options))
+
+    manager = ocp.CheckpointManager(
+        ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=options.max_to_keep))
+    state = init(jax.random.PRNGKey(config.seed))
+    start = 0
+    if resume and manager.latest_step() is not None:
+        start = manager.latest_step()
+        state = manager.restore(start, args=ocp.args.StandardRestore(state))
+        state = TrainingState(*state) if not isinstance(state, TrainingState) else state
+        _log(options, f"resumed from iteration {start} in {ckpt_dir}")
+    rows = _read_rows(run_dir, upto=start)
+    writer = _tensorboard(run_dir)
+    eval_key = jax.random.PRNGKey(config.seed + 10_000)
+    row: dict[str, Any] = rows[-1] if rows else {}
+    t_start = time.perf_counter()
+    for i in range(start, config.iterations):
+        t0 = time.perf_counter()
+        new_state, metrics = iteration(state)
+        metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        if options.fault_at_iteration is not None and i + 1 == options.fault_at_iteration:
+            new_state = new_state._replace(params=jax.tree.map(
+                lambda x: x * jnp.nan, new_state.params))
+        if not (all(math.isfinite(v) for v in metrics.values()) and _finite(new_state.params)):
+            manager.wait_until_finished()
+            raise TrainingDiverged(
+                f"non-finite loss or parameters at iteration {i + 1}; the last good checkpoint "
+                f"(iteration {manager.latest_step()}) is kept in {ckpt_dir}; resume from it "
+                "with --resume after fixing the cause")
+        state = new_state
+        step = i + 1
+        row = {"iteration": step, "env_steps": int(state.env_steps),
+               "grad_steps": int(state.grad_steps), "iteration_s": time.perf_counter() - t0,
+               **metrics}
+        if step % options.eval_every == 0 or step == config.iterations:
+            k = jax.random.fold_in(eval_key, step)
+            row["train_success"] = float(evaluate(state.params, jnp.asarray(train_tasks), k))
+            row["test_success"] = float(evaluate(state.params, test_tasks, k))
+        rows.append(row)
+        _write_rows(run_dir, rows)
+        if writer is not None:
+            for name, value in row.items():
+                writer.add_scalar(name, value, step)
+            writer.flush()
+        if step % options.checkpoint_every == 0 or step == config.iterations:
+            manager.save(step, args=ocp.args.StandardSave(state))
+        _log(options, _progress(step, config.iterations, row, time.perf_counter() - t_start))
+    manager.wait_until_finished()
+    manager.close()
+    if writer is not None:
+        writer.close()
+    return row
+
+
+def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
+                   step: int | None = None):
+    """Trainer and training state of a run's checkpoint (latest by default)."""
+    if train_tasks is None:
+        train_tasks = default_task_sets(env, config, 1)[0]
+    trainer = make_trainer(env, config, train_tasks)
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    manager = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, "checkpoints")))
+    step = manager.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"no checkpoint in {run_dir}")
+    state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
+    return trainer, TrainingState(*state) if not isinstance(state, TrainingState) else state
+
+
+def _progress(step, total, row, elapsed):
+    width = 20
+    filled = int(width * step / total)
+    bar = "#" * filled + "-" * (width - filled)
+    parts = [f"[{bar}] {step}/{total}", f"{elapsed:6.0f}s", f"env {row['env_steps']:,}",
+             f"critic {row.get('critic_loss', float('nan')):.3f}",
+             f"kl {row.get('kl', float('nan')):.2f}",
+             f"prior {row.get('prior_success', float('nan')):.2f}",
+             f"post {row.get('posterior_success', float('nan')):.2f}"]
+    if "train_success" in row:
+        parts.append(f"train@K {row['train_success']:.2f} test@K {row['test_success']:.2f}")
+    return " | ".join(parts)
+
+
+def _log(options, line):
+    if options.progress:
+        print(line, flush=True, file=sys.stdout)
+
+
+def _read_rows(run_dir, upto):
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path) or upto == 0:
+        return []
+    with open(path) as f:
+        rows = [{k: float(v) if v != "" else float("nan") for k, v in r.items()}
+                for r in csv.DictReader(f)]
+    return [r for r in rows if r["iteration"] <= upto]
+
+
+def _write_rows(run_dir, rows):
+    keys = sorted({k for r in rows for k in r}, key=lambda k: (k != "iteration", k))
+    tmp = os.path.join(run_dir, "metrics.csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in keys})
+    os.replace(tmp, os.path.join(run_dir, "metrics.csv"))
+
+
+def _tensorboard(run_dir):
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(os.path.join(run_dir, "tb"))
+
+
+def metrics_table(run_dir: str) -> list[dict[str, float]]:
+    """The metrics rows of a run (for plots and tests)."""
+    return _read_rows(run_dir, upto=np.inf)

@@ -1,0 +1,41 @@
+"""Batched episodes of a z-conditioned policy on a task-as-data env, with auto-reset.
+
+The env needs the PegInHoleEnv interface: ``reset_task(key, task)``, ``step(state, action)``
+and ``state.info`` holding ``success`` and the motion-towards-the-hole keys.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mjx_pih.pearl.context import Transition
+
+MOTION_KEYS = {"privileged": "motion_to_hole", "camera": "camera_motion_to_hole"}
+
+
+def select(mask: jax.Array, on_true: Any, on_false: Any) -> Any:
+    """Per-env ``where`` over two batched pytrees (mask shape (batch,))."""
+    def pick(a, b):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+    return jax.tree.map(pick, on_true, on_false)
+
+
+def auto_reset(first, state):
+    """Envs whose episode ended restart from their first state (brax AutoResetWrapper)."""
+    restarted = select(state.done > 0, first, state)
+    info = dict(restarted.info, rng=state.info["rng"])
+    return restarted.replace(info=info)
+
+
+def transition(state, action, next_state, motion_key: str) -> Transition:
+    return Transition(obs=state.obs, action=action, reward=next_state.reward,
+                      motion=next_state.info[motion_key], next_obs=next_state.obs,
+                      done=next_state.info["success"])
+
+
+def reset_batch(env, key: jax.Array, tasks: jax.Array):
+    return jax.vmap(env.reset_task)(jax.random.split(key, tasks.shape[0]), tasks)

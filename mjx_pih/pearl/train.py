@@ -1,0 +1,185 @@
+"""Fully jitted PEARL meta-training: ``make_trainer`` returns pure ``init`` and ``iteration``.
+
+One iteration = collection for all training tasks at once (z ~ prior, then z ~ posterior)
+followed by ``grad_steps`` updates, all inside one ``jit``; ``sgd_step`` is scanned as in
+brax's SAC. Seeds are a batch: ``jax.vmap(iteration)`` over stacked states trains several
+seeds with one compile. The Python loop (``train/``) only logs, evaluates and checkpoints.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjx_pih.pearl import buffers
+from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.pearl.context import Transition, context_features, context_size, reward_signal
+from mjx_pih.pearl.losses import make_losses
+from mjx_pih.pearl.networks import make_networks, sample_action
+from mjx_pih.pearl.posterior import product_of_gaussians, sample
+from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
+
+
+class TrainingState(NamedTuple):
+    params: dict[str, Any]  # encoder, policy, q
+    target_q: Any
+    log_alpha: jax.Array
+    opt_critic: Any  # over {"encoder", "q"}
+    opt_policy: Any
+    opt_alpha: Any
+    rl_buffer: buffers.TaskBuffers
+    encoder_buffer: buffers.TaskBuffers
+    key: jax.Array
+    env_steps: jax.Array
+    grad_steps: jax.Array
+
+
+class Trainer(NamedTuple):
+    init: Any  # key -> TrainingState
+    iteration: Any  # TrainingState -> (TrainingState, metrics)
+    networks: Any
+    scales: dict[str, float]
+    config: PearlConfig
+    env: Any
+
+
+def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
+    """Build the pure functions of PEARL meta-training on ``train_tasks`` (tasks, 3)."""
+    train_tasks = jnp.asarray(train_tasks, jnp.float32)
+    num_tasks = train_tasks.shape[0]
+    if num_tasks != config.num_train_tasks:
+        raise ValueError(f"got {num_tasks} training tasks, config.num_train_tasks="
+                         f"{config.num_train_tasks}")
+    obs_size, action_size = env.observation_size, env.action_size
+    unit = env.unit  # metres of one full action step: the scale of o and m
+    scales = {"obs": 1.0 / unit, "signal": 1.0 / unit, "reward": config.reward_scale}
+    length = env.config.episode_length
+    motion_key = MOTION_KEYS[config.motion_source]
+    networks = make_networks(config.latent_size, action_size, config.hidden)
+    feat = context_size(obs_size, action_size)
+    posterior_fn, critic_loss, actor_loss, alpha_loss = make_losses(
+        networks, config.gamma, config.kl_weight, target_entropy=-float(action_size))
+    optimizer = optax.adam(config.learning_rate)
+    envs = num_tasks * config.envs_per_task
+    env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
+    prior_steps = config.prior_episodes * length
+    posterior_steps = config.posterior_episodes * length
+    per_iter = config.envs_per_task * (prior_steps + posterior_steps)
+    if per_iter > config.replay_capacity:
+        raise ValueError(f"one iteration adds {per_iter} transitions per task, more than "
+                         f"replay_capacity={config.replay_capacity}")
+
+    def features(t: Transition) -> jax.Array:
+        return context_features(config.variant, t, scales["obs"], scales["signal"])
+
+    def collect(params, z, key, steps):
+        """``steps`` env steps of every env with its own z (envs, latent)."""
+        k_reset, k_scan = jax.random.split(key)
+        first = reset_batch(env, k_reset, env_tasks)
+
+        def body(state, k):
+            mean, log_std = networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
+            action, _ = sample_action(k, mean, log_std)
+            nxt = jax.vmap(env.step)(state, action)
+            return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
+                                            nxt.info["success"])
+
+        _, (trans, success) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
+        # (steps, envs, ...) → (tasks, envs_per_task · steps, ...)
+        trans = jax.tree.map(
+            lambda x: jnp.swapaxes(x, 0, 1).reshape(num_tasks, -1, *x.shape[2:]), trans)
+        solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
+        return trans, jnp.mean(solved)
+
+    def task_posterior(params, encoder_buffer, key):
+        ctx = buffers.sample(encoder_buffer, key, jnp.arange(num_tasks), config.context_batch)
+        return posterior_fn(params["encoder"], features(ctx))
+
+    def init(key: jax.Array) -> TrainingState:
+        k_net, k_next = jax.random.split(key)
+        params = networks.init(k_net, obs_size, action_size, feat)
+        example = Transition(jnp.zeros(obs_size), jnp.zeros(action_size), jnp.zeros(()),
+                             jnp.zeros(()), jnp.zeros(obs_size), jnp.zeros(()))
+        critic_params = {"encoder": params["encoder"], "q": params["q"]}
+        log_alpha = jnp.zeros(())
+        return TrainingState(
+            params=params, target_q=params["q"], log_alpha=log_alpha,
+            opt_critic=optimizer.init(critic_params), opt_policy=optimizer.init(params["policy"]),
+            opt_alpha=optimizer.init(log_alpha),
+            rl_buffer=buffers.init(example, num_tasks, config.replay_capacity),
+            encoder_buffer=buffers.init(example, num_tasks,
+                                        config.envs_per_task * prior_steps),
+            key=k_next, env_steps=jnp.zeros((), jnp.int32), grad_steps=jnp.zeros((), jnp.int32))
+
+    def sgd_step(state: TrainingState, key):
+        k_tasks, k_ctx, k_rl, k_critic, k_actor = jax.random.split(key, 5)
+        task_ids = jax.random.choice(k_tasks, num_tasks, (config.meta_batch,), replace=False)
+        ctx = features(buffers.sample(state.encoder_buffer, k_ctx, task_ids,
+                                      config.context_batch))
+        raw = buffers.sample(state.rl_buffer, k_rl, task_ids, config.batch_size)
+        batch = raw._replace(obs=raw.obs * scales["obs"], next_obs=raw.next_obs * scales["obs"],
+                             reward=reward_signal(config.variant, raw) * scales["reward"])
+        params = state.params
+        critic_params = {"encoder": params["encoder"], "q": params["q"]}
+        (_, c_metrics), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(
+            critic_params, state.target_q, params["policy"], state.log_alpha, ctx, batch,
+            k_critic)
+        c_updates, opt_critic = optimizer.update(c_grad, state.opt_critic)
+        critic_params = optax.apply_updates(critic_params, c_updates)
+        (_, a_metrics), a_grad = jax.value_and_grad(actor_loss, has_aux=True)(
+            params["policy"], critic_params["q"], state.log_alpha, batch.obs, c_metrics["z"],
+            k_actor)
+        p_updates, opt_policy = optimizer.update(a_grad, state.opt_policy)
+        policy = optax.apply_updates(params["policy"], p_updates)
+        t_grad = jax.grad(alpha_loss)(state.log_alpha, a_metrics["log_prob"])
+        t_updates, opt_alpha = optimizer.update(t_grad, state.opt_alpha)
+        log_alpha = optax.apply_updates(state.log_alpha, t_updates)
+        target_q = optax.incremental_update(critic_params["q"], state.target_q, config.tau)
+        new = state._replace(
+            params={"encoder": critic_params["encoder"], "policy": policy,
+                    "q": critic_params["q"]},
+            target_q=target_q, log_alpha=log_alpha, opt_critic=opt_critic,
+            opt_policy=opt_policy, opt_alpha=opt_alpha, grad_steps=state.grad_steps + 1)
+        metrics = {k: v for k, v in {**c_metrics, **a_metrics}.items()
+                   if k not in ("z", "log_prob")}
+        metrics["alpha"] = jnp.exp(log_alpha)
+        return new, metrics
+
+    def iteration(state: TrainingState):
+        key, k_prior_z, k_prior, k_ctx, k_post_z, k_post, k_sgd = jax.random.split(state.key, 7)
+        params = state.params
+        z_prior = jax.random.normal(k_prior_z, (envs, config.latent_size))
+        prior_trans, prior_success = collect(params, z_prior, k_prior, prior_steps)
+        rl_buffer = buffers.add(state.rl_buffer, prior_trans)
+        n_enc = config.envs_per_task * prior_steps
+        encoder_buffer = buffers.TaskBuffers(prior_trans, jnp.zeros((), jnp.int32),
+                                             jnp.full((), n_enc, jnp.int32))
+        metrics = {"prior_success": prior_success}
+        env_steps = state.env_steps + envs * prior_steps
+        if posterior_steps:
+            post = task_posterior(params, encoder_buffer, k_ctx)
+            z_task = sample(k_post_z, jax.tree.map(
+                lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
+            post_trans, post_success = collect(params, z_task, k_post, posterior_steps)
+            rl_buffer = buffers.add(rl_buffer, post_trans)
+            metrics["posterior_success"] = post_success
+            env_steps = env_steps + envs * posterior_steps
+        state = state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer, key=key,
+                               env_steps=env_steps)
+        state, sgd_metrics = jax.lax.scan(sgd_step, state,
+                                          jax.random.split(k_sgd, config.grad_steps))
+        metrics.update(jax.tree.map(jnp.mean, sgd_metrics))
+        return state, metrics
+
+    return Trainer(init, iteration, networks, scales, config, env)
+
+
+def posterior_from_context(trainer: Trainer, params, context: Transition, mask=None):
+    """Posterior of each task from raw context transitions (tasks, n, ...)."""
+    mean, var = trainer.networks.encoder.apply(
+        params["encoder"], context_features(trainer.config.variant, context,
+                                            trainer.scales["obs"], trainer.scales["signal"]))
+    return product_of_gaussians(mean, var, mask)

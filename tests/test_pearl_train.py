@@ -1,0 +1,137 @@
+"""PEARL training loop on the point-goal probe: no retrace, resume, NaN stop, adaptation modes."""
+
+import collections
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pih.pearl.adaptation import adapt, success_curve
+from mjx_pih.pearl.config import PearlConfig, preset
+from mjx_pih.pearl.loop import LoopOptions, TrainingDiverged, metrics_table, train
+from mjx_pih.pearl.train import make_trainer
+from mjx_pih.probe import PointConfig, PointGoalEnv
+
+TINY = PearlConfig(num_train_tasks=4, envs_per_task=2, grad_steps=5, meta_batch=4,
+                   batch_size=32, context_batch=16, replay_capacity=1000, hidden=(32, 32),
+                   iterations=4, reward_scale=1.0)
+OPTIONS = LoopOptions(checkpoint_every=2, eval_steps=20, eval_trials=1, num_test_tasks=2,
+                      progress=False)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PointGoalEnv()
+
+
+def test_iteration_is_traced_once(env):
+    trainer = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
+    traces = collections.Counter()
+
+    def counted(state):
+        traces["iteration"] += 1
+        return trainer.iteration(state)
+
+    step = jax.jit(counted)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    for _ in range(3):
+        state, metrics = step(state)
+    assert traces["iteration"] == 1
+    assert int(state.grad_steps) == 3 * TINY.grad_steps
+    per_iter = TINY.num_train_tasks * TINY.envs_per_task * 2 * env.config.episode_length
+    assert int(state.env_steps) == 3 * per_iter
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+
+
+def test_seeds_as_a_batch(env):
+    trainer = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
+    states = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), 2))
+    states, metrics = jax.jit(jax.vmap(trainer.iteration))(states)
+    assert metrics["critic_loss"].shape == (2,)
+    enc = jax.tree.leaves(states.params["encoder"])[0]
+    assert not np.allclose(enc[0], enc[1])  # the two seeds train apart
+
+
+def _train(env, config, run_dir, **kwargs):
+    return train(env, config, run_dir, train_tasks=env.tasks(config.num_train_tasks),
+                 test_tasks=env.tasks(2, seed=1), **{"options": OPTIONS, **kwargs})
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if not k.endswith("_s")} for r in rows]
+
+
+def test_resume_equals_uninterrupted(env, tmp_path):
+    full = _train(env, TINY, str(tmp_path / "full"))
+    # "Killed" after iteration 2 (its last checkpoint), then resumed to the end.
+    _train(env, dataclasses.replace(TINY, iterations=2), str(tmp_path / "cut"))
+    resumed = _train(env, TINY, str(tmp_path / "cut"), resume=True)
+    assert _strip([full]) == _strip([resumed])
+    assert _strip(metrics_table(str(tmp_path / "full"))) == _strip(
+        metrics_table(str(tmp_path / "cut")))
+    from mjx_pih.pearl.loop import restore_params
+
+    tasks = env.tasks(TINY.num_train_tasks)
+    _, a = restore_params(str(tmp_path / "full"), env, TINY, tasks)
+    _, b = restore_params(str(tmp_path / "cut"), env, TINY, tasks)
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_existing_run_dir_needs_resume(env, tmp_path):
+    cfg = dataclasses.replace(TINY, iterations=2)
+    _train(env, cfg, str(tmp_path / "r"))
+    with pytest.raises(FileExistsError, match="resume"):
+        _train(env, cfg, str(tmp_path / "r"))
+
+
+def test_nan_stops_with_iteration_and_last_good_checkpoint_resumes(env, tmp_path):
+    run = str(tmp_path / "nan")
+    faulty = dataclasses.replace(OPTIONS, fault_at_iteration=3)
+    with pytest.raises(TrainingDiverged, match="iteration 3.*iteration 2"):
+        _train(env, TINY, run, options=faulty)
+    row = _train(env, TINY, run, resume=True)
+    assert row["iteration"] == 4 and np.isfinite(row["critic_loss"])
+
+
+def _trained_params(env):
+    trainer = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    state, _ = jax.jit(trainer.iteration)(state)
+    return trainer, state.params
+
+
+@pytest.mark.parametrize("success_radius, mode, updates, first", [
+    (5.0, "trajectory", 30, 1),  # every step succeeds: each ends a trajectory
+    (1e-9, "trajectory", 1, 31),  # never succeeds (31 = none): one trajectory end in 30
+    (1e-9, "single", 30, 31),  # posterior after every step
+])
+def test_adaptation_updates_at_stated_moments(success_radius, mode, updates, first):
+    env = PointGoalEnv(PointConfig(success_radius=success_radius))
+    trainer, params = _trained_params(env)
+    result = adapt(trainer, params, jnp.asarray(env.tasks(3)), jax.random.PRNGKey(0), 30, mode,
+                   trials_per_task=2)
+    np.testing.assert_array_equal(np.asarray(result.posterior_updates), updates)
+    np.testing.assert_array_equal(np.asarray(result.first_success), first)
+    curve = success_curve(result, 30)
+    assert curve.shape == (30,) and float(curve[-1]) == (1.0 if first <= 30 else 0.0)
+
+
+def test_bad_config_and_cli_errors_before_compile():
+    from train.cli import parse_args
+
+    for argv in (["--preset", "nope"], ["--iterations", "0"], ["--variant", "XP"],
+                 ["--checkpoint-every", "0"]):
+        with pytest.raises(SystemExit):
+            parse_args(argv)
+    with pytest.raises(ValueError, match="unknown PearlConfig fields"):
+        preset("smoke", learning_rat=1e-3)
+    with pytest.raises(ValueError, match="meta_batch"):
+        PearlConfig(num_train_tasks=4, meta_batch=8)
+    with pytest.raises(ValueError, match="motion_source"):
+        PearlConfig(motion_source="lidar")
+    with pytest.raises(ValueError, match="mode"):
+        trainer, params = _trained_params(PointGoalEnv())
+        adapt(trainer, params, jnp.zeros((1, 3)), jax.random.PRNGKey(0), 5, "episode")
