@@ -45,6 +45,8 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
                          jnp.zeros((n, steps)), jnp.zeros((n, steps)),
                          jnp.zeros((n, steps, obs_size)), jnp.zeros((n, steps)))
     z = sample(k_z, prior(config.latent_size, (n,)))
+    if not config.use_context:  # SAC / no-context baseline: z is always 0
+        z = jnp.zeros_like(z)
     zeros = jnp.zeros((n,), jnp.int32)
 
     def body(carry, inputs):
@@ -57,6 +59,7 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         context = jax.tree.map(lambda c, x: c.at[:, t].set(x), context, step)
         mask = mask.at[:, t].set(1.0)
         update = jnp.ones((n,), bool) if mode == "single" else nxt.done > 0
+        update = update & config.use_context
         f_mean, f_var = trainer.networks.encoder.apply(
             params["encoder"],
             context_features(config.variant, context, scales["obs"], scales["signal"]))

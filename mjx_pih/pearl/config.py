@@ -28,6 +28,9 @@ class PearlConfig:
     """Context variant: OP (o,a,o',r; reward r), MP (o,a,o',m; reward r), MR (o,a,o',m; reward m)."""
     motion_source: str = "privileged"
     """Which m enters the context in training: 'privileged' (sim) or 'camera'."""
+    use_context: bool = True
+    """False: z is fixed at 0 and the encoder is not trained — SAC from scratch (one task) or
+    a no-context baseline (many tasks). See ``sac_from_scratch``."""
     latent_size: int = 2
     """Size of z: 2 for position uncertainty, 5 with orientation uncertainty."""
     hidden: tuple[int, ...] = (200, 200, 200)
@@ -97,6 +100,15 @@ PRESETS = {
                          meta_batch=16, batch_size=256, context_batch=100,
                          replay_capacity=50_000, iterations=60),
 }
+
+
+def sac_from_scratch(reward: str = "m", **overrides) -> PearlConfig:
+    """The paper's baseline: the same SAC, no encoder, one task, reward m (or r)."""
+    if reward not in ("m", "r"):
+        raise ValueError(f"reward must be 'm' or 'r', got {reward!r}")
+    fields = {"use_context": False, "variant": "MR" if reward == "m" else "MP",
+              "num_train_tasks": 1, "meta_batch": 1, **overrides}
+    return PearlConfig(**fields)
 
 
 def preset(name: str, **overrides) -> PearlConfig:

@@ -16,11 +16,16 @@ from mjx_pih.pearl.posterior import Gaussian, kl_to_prior, product_of_gaussians,
 
 
 def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
-                target_entropy: float):
-    """Loss functions of one PEARL gradient step over a meta-batch of tasks."""
+                target_entropy: float, use_context: bool = True):
+    """Loss functions of one PEARL gradient step over a meta-batch of tasks.
+
+    With ``use_context=False`` the posterior is a point mass at z = 0 (plain SAC)."""
 
     def posterior(encoder_params, context: jax.Array) -> Gaussian:
         """(tasks, n, feat) context → per-task posterior (tasks, latent)."""
+        if not use_context:
+            shape = (*context.shape[:-2], networks.encoder.latent_size)
+            return Gaussian(jnp.zeros(shape), jnp.zeros(shape))
         mean, var = networks.encoder.apply(encoder_params, context)
         return product_of_gaussians(mean, var)
 
@@ -46,7 +51,7 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         soft_next = jnp.min(next_q, axis=-1) - alpha * next_log_prob
         target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.done) * soft_next)
         bellman = jnp.mean(jnp.sum((q - target[..., None]) ** 2, axis=-1)) * 0.5
-        kl = jnp.sum(kl_to_prior(post))
+        kl = jnp.sum(kl_to_prior(post)) if use_context else jnp.zeros(())
         loss = bellman + kl_weight * kl
         return loss, {"critic_loss": bellman, "kl": kl, "q_mean": jnp.mean(q),
                       "z": jax.lax.stop_gradient(z),

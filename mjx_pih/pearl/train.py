@@ -61,7 +61,8 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
     networks = make_networks(config.latent_size, action_size, config.hidden)
     feat = context_size(obs_size, action_size)
     posterior_fn, critic_loss, actor_loss, alpha_loss = make_losses(
-        networks, config.gamma, config.kl_weight, target_entropy=-float(action_size))
+        networks, config.gamma, config.kl_weight, target_entropy=-float(action_size),
+        use_context=config.use_context)
     optimizer = optax.adam(config.learning_rate)
     envs = num_tasks * config.envs_per_task
     env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
@@ -152,6 +153,8 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
         key, k_prior_z, k_prior, k_ctx, k_post_z, k_post, k_sgd = jax.random.split(state.key, 7)
         params = state.params
         z_prior = jax.random.normal(k_prior_z, (envs, config.latent_size))
+        if not config.use_context:
+            z_prior = jnp.zeros_like(z_prior)
         prior_trans, prior_success = collect(params, z_prior, k_prior, prior_steps)
         rl_buffer = buffers.add(state.rl_buffer, prior_trans)
         n_enc = config.envs_per_task * prior_steps

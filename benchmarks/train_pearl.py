@@ -1,0 +1,148 @@
+"""PEARL meta-training benchmark: several seeds in one compile, then adaptation success.
+
+Trains ``--seeds`` seeds of one variant with ``vmap`` over seeds (one compile), then measures
+the success rate within ``--adapt-steps`` single-transition adaptation steps (``--trials``
+trials per task) on the training and the in-distribution test tasks, per seed. Records
+wall-clock (compile included), env steps, gradient steps and their rates, and the device.
+
+  python -m benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
+      --out benchmarks/results/train_pearl_mp.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_pih import tasks as tasks_lib
+from mjx_pih.env import PegInHoleEnv
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.config import preset
+from mjx_pih.pearl.train import make_trainer
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="smoke")
+    parser.add_argument("--variant", default="MP", choices=["OP", "MP", "MR"])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--grad-steps", type=int, default=None)
+    parser.add_argument("--adapt-steps", type=int, default=100)
+    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--test-tasks", type=int, default=8)
+    parser.add_argument("--eval-every", type=int, default=0,
+                        help="also evaluate every N iterations (0: only at the end)")
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
+    args = parser.parse_args(argv)
+    overrides = {"variant": args.variant}
+    if args.iterations is not None:
+        overrides["iterations"] = args.iterations
+    if args.grad_steps is not None:
+        overrides["grad_steps"] = args.grad_steps
+    config = preset(args.preset, **overrides)
+    if args.seeds < 1 or args.trials < 1 or args.adapt_steps < 1:
+        parser.error("--seeds, --trials and --adapt-steps must be >= 1")
+
+    t_start = time.perf_counter()
+    env = PegInHoleEnv(EnvConfig())
+    train_tasks = tasks_lib.training_tasks(env.config, config.num_train_tasks, config.seed)
+    test_tasks = tasks_lib.test_tasks(env.config, args.test_tasks, config.seed)
+    trainer = make_trainer(env, config, train_tasks)
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), args.seeds)
+    init = jax.jit(jax.vmap(trainer.init))
+    iteration = jax.jit(jax.vmap(trainer.iteration))
+
+    def success(params, tasks, key):
+        result = adapt(trainer, params, tasks, key, args.adapt_steps, "single", args.trials)
+        per_task = (result.first_success <= args.adapt_steps).reshape(tasks.shape[0], -1)
+        return jnp.mean(per_task, axis=1)  # (tasks,)
+
+    evaluate = jax.jit(jax.vmap(success, in_axes=(0, None, 0)))
+    device = jax.devices()[0]
+    print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
+          f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
+    state = init(keys)
+    t0 = time.perf_counter()
+    compiled = iteration.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    print(f"iteration compiled in {compile_s:.1f} s", flush=True)
+    history = []
+    t_train = time.perf_counter()
+    for i in range(config.iterations):
+        state, metrics = compiled(state)
+        if args.eval_every and (i + 1) % args.eval_every == 0 and i + 1 < config.iterations:
+            k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
+            tr = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k)).mean(1)
+            history.append({"iteration": i + 1, "env_steps": int(state.env_steps[0]),
+                            "train_success": tr.tolist()})
+        if (i + 1) % max(1, config.iterations // 10) == 0:
+            m = jax.device_get(metrics)
+            print(f"iter {i + 1}/{config.iterations}: critic {float(np.mean(m['critic_loss'])):.3f}"
+                  f" kl {float(np.mean(m['kl'])):.2f} prior-success "
+                  f"{float(np.mean(m['prior_success'])):.2f} posterior-success "
+                  f"{float(np.mean(m.get('posterior_success', np.nan))):.2f} "
+                  f"({time.perf_counter() - t_train:.0f} s)", flush=True)
+    jax.block_until_ready(state)
+    train_s = time.perf_counter() - t_train
+    k = jax.random.split(jax.random.PRNGKey(7), args.seeds)
+    t0 = time.perf_counter()
+    train_success = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k))
+    test_success = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k))
+    eval_s = time.perf_counter() - t0
+    wall_s = time.perf_counter() - t_start
+    env_steps = int(state.env_steps[0]) * args.seeds
+    grad_steps = int(state.grad_steps[0]) * args.seeds
+    result = {
+        "benchmark": "train_pearl",
+        "device": device.device_kind,
+        "platform": device.platform,
+        "host": platform.node(),
+        "jax": jax.__version__,
+        "commit": args.commit,
+        "command": " ".join(["python -m benchmarks.train_pearl", *(argv or sys.argv[1:])]),
+        "variant": args.variant,
+        "preset": args.preset,
+        "pearl_config": dataclasses.asdict(config),
+        "seeds": args.seeds,
+        "adapt_steps": args.adapt_steps,
+        "trials_per_task": args.trials,
+        "wall_clock_s": wall_s,
+        "compile_s": compile_s,
+        "train_s": train_s,
+        "eval_s": eval_s,
+        "env_steps_all_seeds": env_steps,
+        "grad_steps_all_seeds": grad_steps,
+        "env_steps_per_s": env_steps / train_s,
+        "grad_steps_per_s": grad_steps / train_s,
+        "train_success_per_seed": train_success.mean(1).tolist(),
+        "test_success_per_seed": test_success.mean(1).tolist(),
+        "train_success_per_task": train_success.tolist(),
+        "test_success_per_task": test_success.tolist(),
+        "history": history,
+    }
+    print(f"success within {args.adapt_steps} steps, per seed: train "
+          f"{np.round(train_success.mean(1), 3).tolist()} test "
+          f"{np.round(test_success.mean(1), 3).tolist()}; wall {wall_s:.0f} s "
+          f"(compile {compile_s:.0f} s), {env_steps / train_s:,.0f} env steps/s, "
+          f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
