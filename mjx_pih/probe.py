@@ -44,6 +44,7 @@ class PointGoalEnv:
         return self.config.max_step
 
     def tasks(self, n: int, seed: int = 0) -> np.ndarray:
+        """``n`` goals at seeded random angles on the half circle."""
         angle = np.random.default_rng(seed).uniform(0.0, np.pi, n)
         r = self.config.goal_radius
         return np.column_stack([r * np.cos(angle), r * np.sin(angle),

@@ -21,6 +21,8 @@ def parse_args(argv=None):
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=5)
     parser.add_argument("--eval-every", type=int, default=1)
+    parser.add_argument("--distributed", action="store_true",
+                        help="call jax.distributed.initialize() first (several hosts)")
     args = parser.parse_args(argv)
     from mjx_pih.pearl.config import preset  # light: no jax work
 
@@ -41,6 +43,9 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args, config = parse_args(argv)
     import jax
+
+    if args.distributed:
+        jax.distributed.initialize()
 
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.env_config import EnvConfig

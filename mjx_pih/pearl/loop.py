@@ -27,7 +27,7 @@ import orbax.checkpoint as ocp
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import PearlConfig
-from mjx_pih.pearl.train import TrainingState, make_trainer
+from mjx_pih.pearl.train import TrainingState, make_trainer, place, task_mesh
 
 
 class TrainingDiverged(RuntimeError):
@@ -97,7 +97,9 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
     if train_tasks is None or test_tasks is None:
         train_tasks, test_tasks = default_task_sets(env, config, options.num_test_tasks)
     test_tasks = jnp.asarray(test_tasks)
-    trainer = make_trainer(env, config, train_tasks)
+    # Several local devices: tasks (envs and buffers) are sharded over them.
+    mesh = task_mesh() if jax.local_device_count() > 1 else None
+    trainer = make_trainer(env, config, train_tasks, mesh=mesh)
     init = jax.jit(trainer.init)
     iteration = jax.jit(trainer.iteration)
     evaluate = jax.jit(lambda p, t, k: _evaluate(trainer, p, t, k, options))
@@ -105,6 +107,9 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
     manager = ocp.CheckpointManager(
         ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=options.max_to_keep))
     state = init(jax.random.PRNGKey(config.seed))
+    if mesh is not None:
+        state = place(state, mesh)
+        _log(options, f"sharding {config.num_train_tasks} tasks over {mesh.size} devices")
     start = 0
     if resume and manager.latest_step() is not None:
         start = manager.latest_step()

@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from mjx_pih.pearl import buffers
@@ -46,13 +47,33 @@ class Trainer(NamedTuple):
     env: Any
 
 
-def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
-    """Build the pure functions of PEARL meta-training on ``train_tasks`` (tasks, 3)."""
+def task_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D mesh over ``devices`` (default: all local devices) whose axis shards tasks."""
+    devices = jax.local_devices() if devices is None else devices
+    return jax.sharding.Mesh(np.asarray(devices), ("tasks",))
+
+
+def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
+    """Build the pure functions of PEARL meta-training on ``train_tasks`` (tasks, 3).
+
+    With ``mesh`` (see ``task_mesh``), the envs of the tasks and the per-task buffers are
+    sharded over its devices and the networks replicated; the same code runs on one device.
+    """
     train_tasks = jnp.asarray(train_tasks, jnp.float32)
     num_tasks = train_tasks.shape[0]
     if num_tasks != config.num_train_tasks:
         raise ValueError(f"got {num_tasks} training tasks, config.num_train_tasks="
                          f"{config.num_train_tasks}")
+    if mesh is not None and num_tasks % mesh.size:
+        raise ValueError(f"num_train_tasks={num_tasks} must divide over {mesh.size} devices")
+
+    def shard(tree):
+        """Split the leading (tasks / envs) axis of every leaf over the mesh."""
+        if mesh is None:
+            return tree
+        spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("tasks"))
+        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, spec), tree)
+
     obs_size, action_size = env.observation_size, env.action_size
     unit = env.unit  # metres of one full action step: the scale of o and m
     scales = {"obs": 1.0 / unit, "signal": 1.0 / unit, "reward": config.reward_scale}
@@ -79,12 +100,12 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
     def collect(params, z, key, steps):
         """``steps`` env steps of every env with its own z (envs, latent)."""
         k_reset, k_scan = jax.random.split(key)
-        first = reset_batch(env, k_reset, env_tasks)
+        first = shard(reset_batch(env, k_reset, env_tasks))
 
         def body(state, k):
             mean, log_std = networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
             action, _ = sample_action(k, mean, log_std)
-            nxt = jax.vmap(env.step)(state, action)
+            nxt = shard(jax.vmap(env.step)(state, action))
             return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
                                             nxt.info["success"])
 
@@ -93,7 +114,7 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
         trans = jax.tree.map(
             lambda x: jnp.swapaxes(x, 0, 1).reshape(num_tasks, -1, *x.shape[2:]), trans)
         solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
-        return trans, jnp.mean(solved)
+        return shard(trans), jnp.mean(solved)
 
     def task_posterior(params, encoder_buffer, key):
         ctx = buffers.sample(encoder_buffer, key, jnp.arange(num_tasks), config.context_batch)
@@ -157,6 +178,7 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
             z_prior = jnp.zeros_like(z_prior)
         prior_trans, prior_success = collect(params, z_prior, k_prior, prior_steps)
         rl_buffer = buffers.add(state.rl_buffer, prior_trans)
+        rl_buffer = rl_buffer._replace(data=shard(rl_buffer.data))
         n_enc = config.envs_per_task * prior_steps
         encoder_buffer = buffers.TaskBuffers(prior_trans, jnp.zeros((), jnp.int32),
                                              jnp.full((), n_enc, jnp.int32))
@@ -178,6 +200,17 @@ def make_trainer(env, config: PearlConfig, train_tasks) -> Trainer:
         return state, metrics
 
     return Trainer(init, iteration, networks, scales, config, env)
+
+
+def place(state: TrainingState, mesh) -> TrainingState:
+    """Put a training state on ``mesh``: buffers sharded by task, everything else replicated."""
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    by_task = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("tasks"))
+    state = jax.device_put(state, replicated)
+    return state._replace(
+        rl_buffer=state.rl_buffer._replace(data=jax.device_put(state.rl_buffer.data, by_task)),
+        encoder_buffer=state.encoder_buffer._replace(
+            data=jax.device_put(state.encoder_buffer.data, by_task)))
 
 
 def posterior_from_context(trainer: Trainer, params, context: Transition, mask=None):
