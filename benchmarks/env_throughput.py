@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 
@@ -28,6 +27,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -219,15 +219,7 @@ def main(argv=None) -> int:
     print(f"device: {device.device_kind} ({device.platform}); jax {jax.__version__}, "
           f"mujoco {mujoco.__version__}", flush=True)
     result = {
-        "benchmark": "env_throughput",
-        "device": device.device_kind,
-        "platform": device.platform,
-        "host": platform.node(),
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
-        "mujoco_mjx": _version("mujoco-mjx"),
-        "commit": args.commit,
-        "command": " ".join(["python -m benchmarks.env_throughput", *(argv or sys.argv[1:])]),
+        **run_header("env_throughput", "benchmarks.env_throughput", argv, args.commit),
         "config": {k: v for k, v in dataclasses.asdict(config).items() if k != "camera"},
         "scene_facts": scene_facts(config),
         "sizes": [],
@@ -269,20 +261,8 @@ def main(argv=None) -> int:
     s = result["summary"]
     print(f"summary @ {s['reference_batch']}: env/bare {s['env_over_bare_at_reference']:.2f}, "
           f"env/classic {s['env_over_classic_at_reference']:.1f}x", flush=True)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
-    print(f"wrote {args.out}")
+    write_result(args.out, result)
     return 0
-
-
-def _version(dist: str) -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version(dist)
-    except PackageNotFoundError:
-        return "unknown"
 
 
 if __name__ == "__main__":

@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
-import platform
 import sys
 import time
 
@@ -23,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -105,13 +104,7 @@ def main(argv=None) -> int:
     env_steps = int(state.env_steps[0]) * args.seeds
     grad_steps = int(state.grad_steps[0]) * args.seeds
     result = {
-        "benchmark": "train_pearl",
-        "device": device.device_kind,
-        "platform": device.platform,
-        "host": platform.node(),
-        "jax": jax.__version__,
-        "commit": args.commit,
-        "command": " ".join(["python -m benchmarks.train_pearl", *(argv or sys.argv[1:])]),
+        **run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit),
         "variant": args.variant,
         "preset": args.preset,
         "pearl_config": dataclasses.asdict(config),
@@ -137,10 +130,7 @@ def main(argv=None) -> int:
           f"{np.round(test_success.mean(1), 3).tolist()}; wall {wall_s:.0f} s "
           f"(compile {compile_s:.0f} s), {env_steps / train_s:,.0f} env steps/s, "
           f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
-    print(f"wrote {args.out}")
+    write_result(args.out, result)
     return 0
 
 
