@@ -1,0 +1,81 @@
+"""Per-step latency of the NumPy runner on one CPU core: encoder + posterior + policy.
+
+Exports freshly initialised networks of the paper's size (3 × 200), then times the
+single-transition adaptation step (encode the new transition, product of all factors so far,
+sample z, policy action) over an episode sequence of ``--steps`` steps.
+
+  python -m benchmarks.runner_latency --out benchmarks/results/runner_latency.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as on a robot's controller
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402  (export side only; the timed runner is numpy)
+import numpy as np  # noqa: E402
+
+from benchmarks.common import run_header, write_result  # noqa: E402
+from mjx_pih.deploy.runner import Adapter, PearlPolicy  # noqa: E402
+from mjx_pih.env_config import EnvConfig  # noqa: E402
+from mjx_pih.export import export_params  # noqa: E402
+from mjx_pih.pearl.config import PearlConfig  # noqa: E402
+from mjx_pih.pearl.context import context_size  # noqa: E402
+from mjx_pih.pearl.networks import make_networks  # noqa: E402
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out", default="benchmarks/results/runner_latency.json")
+    args = parser.parse_args(argv)
+    env, pearl = EnvConfig(), PearlConfig()
+    nets = make_networks(pearl.latent_size, env.action_size)
+    params = nets.init(jax.random.PRNGKey(0), env.obs_size, env.action_size,
+                       context_size(env.obs_size, env.action_size))
+    with tempfile.TemporaryDirectory() as tmp:
+        export_params(params, pearl, env, tmp)
+        policy = PearlPolicy.load(tmp)
+    rng = np.random.default_rng(0)
+    per_step = []
+    for _ in range(args.repeats):
+        adapter = Adapter(policy, "single", seed=int(rng.integers(1 << 30)))
+        obs = np.array([0.0, 0.0, 0.01])
+        for _ in range(args.steps):
+            t0 = time.perf_counter()
+            action = adapter.act(obs)
+            nxt = obs + action * 2e-3
+            adapter.observe(obs, action, nxt, float(rng.normal() * 1e-3), episode_ended=False)
+            per_step.append(time.perf_counter() - t0)
+            obs = nxt
+    per_step = np.asarray(per_step) * 1e3
+    last = per_step.reshape(args.repeats, args.steps)[:, -10:]
+    result = {
+        **run_header("runner_latency", "benchmarks.runner_latency", argv, args.commit),
+        "numpy": np.__version__,
+        "threads": os.environ.get("OMP_NUM_THREADS"),
+        "steps_per_sequence": args.steps,
+        "repeats": args.repeats,
+        "step_ms_median": float(np.median(per_step)),
+        "step_ms_p99": float(np.percentile(per_step, 99)),
+        "step_ms_median_last10_steps": float(np.median(last)),
+        "what_is_timed": "policy action + encode new transition + product of all factors + "
+                         "sample z (single-transition adaptation), NumPy, one thread",
+    }
+    print(f"runner step: median {result['step_ms_median']:.3f} ms, p99 "
+          f"{result['step_ms_p99']:.3f} ms, median at steps {args.steps - 9}-{args.steps} "
+          f"{result['step_ms_median_last10_steps']:.3f} ms (goal <= 1 ms)")
+    write_result(args.out, result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""PEARL forward passes in NumPy: encoder → product-of-Gaussians posterior → policy action.
+
+Matches ``mjx_pih.pearl`` (networks.py, posterior.py, context.py) to ~1e-6 on the same params.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from mjx_pih.deploy import export_format
+
+MIN_VARIANCE = 1e-7
+MODES = ("single", "trajectory")
+
+
+def _softplus(x):
+    return np.logaddexp(0.0, x)
+
+
+def _mlp(layers, x):
+    for i, (kernel, bias) in enumerate(layers):
+        x = x @ kernel + bias
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def _layers(arrays, network):
+    """[(kernel, bias), ...] of ``network``'s MLP, in order."""
+    prefix = f"{network}/params/MLP_0/Dense_"
+    count = len({k for k in arrays if k.startswith(prefix)}) // 2
+    if count == 0:
+        raise export_format.ExportError(f"export has no {network} network")
+    layers = []
+    for i in range(count):
+        try:
+            layers.append((arrays[f"{prefix}{i}/kernel"].astype(np.float64),
+                           arrays[f"{prefix}{i}/bias"].astype(np.float64)))
+        except KeyError as err:
+            raise export_format.ExportError(f"{network} is missing layer {err}") from None
+    for (k0, _), (k1, _) in itertools.pairwise(layers):
+        if k0.shape[1] != k1.shape[0]:
+            raise export_format.ExportError(f"{network} layer shapes do not chain: "
+                                            f"{k0.shape} then {k1.shape}")
+    return layers
+
+
+class PearlPolicy:
+    """The exported encoder and policy with the posterior maths, NumPy only."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], manifest: dict):
+        self.manifest = manifest
+        self.latent_size = int(manifest["latent_size"])
+        self.obs_size = int(manifest["obs_size"])
+        self.action_size = int(manifest["action_size"])
+        self.obs_scale = float(manifest["obs_scale"])
+        self.signal_scale = float(manifest["signal_scale"])
+        self.variant = manifest["variant"]
+        self.encoder = _layers(arrays, "encoder")
+        self.policy = _layers(arrays, "policy")
+        context = 2 * self.obs_size + self.action_size + 1
+        if self.encoder[0][0].shape[0] != context or self.encoder[-1][0].shape[1] != 2 * self.latent_size:
+            raise export_format.ExportError("encoder shapes do not fit the manifest's sizes")
+        if (self.policy[0][0].shape[0] != self.obs_size + self.latent_size
+                or self.policy[-1][0].shape[1] != 2 * self.action_size):
+            raise export_format.ExportError("policy shapes do not fit the manifest's sizes")
+
+    @classmethod
+    def load(cls, directory: str) -> PearlPolicy:
+        return cls(*export_format.read(directory))
+
+    def context_features(self, obs, action, next_obs, signal):
+        """c = (o, a, o′, r|m) scaled as in training; leading dims broadcast."""
+        signal = np.asarray(signal, np.float64)[..., None] * self.signal_scale
+        return np.concatenate([np.asarray(obs) * self.obs_scale, np.asarray(action),
+                               np.asarray(next_obs) * self.obs_scale, signal], axis=-1)
+
+    def encode(self, context):
+        """Per-transition Gaussian factors (μ, σ²), σ² = softplus(·)."""
+        out = _mlp(self.encoder, np.asarray(context, np.float64))
+        mean, pre = np.split(out, 2, axis=-1)
+        return mean, np.maximum(_softplus(pre), MIN_VARIANCE)
+
+    @staticmethod
+    def posterior(mean, variance):
+        """Product of Gaussians over the transitions axis (-2); no transitions → prior."""
+        if mean.shape[-2] == 0:
+            shape = mean.shape[:-2] + mean.shape[-1:]
+            return np.zeros(shape), np.ones(shape)
+        precision = 1.0 / np.maximum(variance, MIN_VARIANCE)
+        var = 1.0 / precision.sum(-2)
+        return var * (mean * precision).sum(-2), var
+
+    def action(self, obs, z):
+        """Deterministic policy action tanh(μ(o, z)) in [-1, 1]."""
+        x = np.concatenate([np.asarray(obs) * self.obs_scale, np.asarray(z)], axis=-1)
+        mean, _ = np.split(_mlp(self.policy, x), 2, axis=-1)
+        return np.tanh(mean)
+
+
+class Adapter:
+    """Keeps the context of one robot episode sequence and the current z (host-side state)."""
+
+    def __init__(self, policy: PearlPolicy, mode: str = "single", seed: int = 0,
+                 sample_z: bool = True):
+        if mode not in MODES:
+            raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+        self.policy, self.mode, self.sample_z = policy, mode, sample_z
+        self.rng = np.random.default_rng(seed)
+        # Each transition is encoded once; its Gaussian factor is kept for later products.
+        self.factor_means: list[np.ndarray] = []
+        self.factor_vars: list[np.ndarray] = []
+        self.updates = 0
+        self.mean, self.variance = np.zeros(policy.latent_size), np.ones(policy.latent_size)
+        self.z = self._draw()
+
+    def _draw(self):
+        if not self.sample_z:
+            return self.mean.copy()
+        return self.mean + np.sqrt(self.variance) * self.rng.standard_normal(self.mean.shape)
+
+    def act(self, obs):
+        return self.policy.action(obs, self.z)
+
+    def observe(self, obs, action, next_obs, signal, episode_ended: bool):
+        """Add one transition; recompute the posterior when the mode says so."""
+        mean, var = self.policy.encode(
+            self.policy.context_features(obs, action, next_obs, signal))
+        self.factor_means.append(mean)
+        self.factor_vars.append(var)
+        if self.mode == "single" or episode_ended:
+            self.mean, self.variance = self.policy.posterior(np.stack(self.factor_means),
+                                                             np.stack(self.factor_vars))
+            self.z = self._draw()
+            self.updates += 1

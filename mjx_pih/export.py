@@ -1,0 +1,85 @@
+"""Export trained params to the NumPy runner's format (``mjx_pih.deploy.export_format``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+
+from mjx_pih.deploy import export_format
+from mjx_pih.env_config import CameraConfig, EnvConfig
+from mjx_pih.pearl.config import PearlConfig
+
+SENSORS = ("camera", "force")
+MM = 1e-3
+
+
+def flatten(tree, prefix: str) -> dict[str, np.ndarray]:
+    """{'a': {'b': x}} → {'prefix/a/b': x}."""
+    flat = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        keys = "/".join(str(getattr(p, "key", p)) for p in path)
+        flat[f"{prefix}/{keys}"] = np.asarray(leaf)
+    return flat
+
+
+def workspace(env_config: EnvConfig) -> tuple[list[float], list[float]]:
+    """Box the peg tip may occupy: over the plate, from the hole floor to 3× the start height."""
+    reach = (env_config.max_offset_mm + env_config.plate_margin_mm) * MM
+    low = [-reach, -reach, -env_config.hole_depth_mm * MM]
+    high = [reach, reach, 3 * env_config.start_height_mm * MM]
+    if env_config.orientation:
+        low.append(-np.pi / 4)
+        high.append(np.pi / 4)
+    return low, high
+
+
+def export_params(params, pearl: PearlConfig, env_config: EnvConfig, out_dir: str,
+                  sensor: str = "camera", extra: dict | None = None) -> dict:
+    """Write encoder + policy params and the manifest into ``out_dir``; returns the manifest."""
+    if sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {SENSORS}, got {sensor!r}")
+    unit = env_config.max_step_mm * MM
+    step_bound = [unit] * 3 + ([np.deg2rad(env_config.max_yaw_step_deg)]
+                               if env_config.orientation else [])
+    low, high = workspace(env_config)
+    arrays = {**flatten(params["encoder"], "encoder"), **flatten(params["policy"], "policy")}
+    manifest = {
+        "variant": pearl.variant, "sensor": sensor, "latent_size": pearl.latent_size,
+        "obs_size": env_config.obs_size, "action_size": env_config.action_size,
+        "obs_scale": 1.0 / unit, "signal_scale": 1.0 / unit,
+        "step_bound": step_bound, "workspace_low": low, "workspace_high": high,
+        "episode_length": env_config.episode_length,
+        "pearl_config": dataclasses.asdict(pearl), "env_config": dataclasses.asdict(env_config),
+        **(extra or {}),
+    }
+    return export_format.write(out_dir, arrays, manifest)
+
+
+def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
+    """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        raw = json.load(f)
+    pearl = PearlConfig(**{k: tuple(v) if isinstance(v, list) else v
+                           for k, v in raw["pearl"].items()})
+    env = dict(raw["env"])
+    camera = CameraConfig(**{k: tuple(v) if isinstance(v, list) else v
+                             for k, v in env.pop("camera").items()})
+    env = EnvConfig(camera=camera, **{k: tuple(v) if isinstance(v, list) else v
+                                      for k, v in env.items()})
+    return pearl, env
+
+
+def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):
+    """Checkpoint of a training run → export directory."""
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.pearl.loop import restore_params
+
+    pearl, env_config = load_run_configs(run_dir)
+    _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step)
+    return export_params(state.params, pearl, env_config, out_dir, sensor,
+                         extra={"run_dir": os.path.abspath(run_dir),
+                                "grad_steps": int(state.grad_steps)})

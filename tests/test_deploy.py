@@ -1,0 +1,193 @@
+"""Export + NumPy runner: parity with JAX, no jax at run time, bad exports, safety fuzz."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pih.deploy import export_format
+from mjx_pih.deploy.robot import SafeRobot, SafetyStop
+from mjx_pih.deploy.runner import Adapter, PearlPolicy
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.export import export_params
+from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.pearl.context import context_size
+from mjx_pih.pearl.networks import make_networks
+from mjx_pih.pearl.posterior import product_of_gaussians
+
+ENV = EnvConfig()
+PEARL = PearlConfig()
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    nets = make_networks(PEARL.latent_size, ENV.action_size)
+    params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
+                       context_size(ENV.obs_size, ENV.action_size))
+    # Random-init last layers are tiny; scale them so the parity test sees real outputs.
+    params = jax.tree.map(lambda x: x * 3.0, params)
+    out = str(tmp_path_factory.mktemp("export") / "mp")
+    manifest = export_params(params, PEARL, ENV, out)
+    assert {layer["name"] for layer in manifest["layers"]} == set(np.load(
+        os.path.join(out, export_format.PARAMS_FILE)).files)
+    return nets, params, out, manifest
+
+
+def test_parity_with_jax(exported):
+    nets, params, out, _ = exported
+    policy = PearlPolicy.load(out)
+    rng = np.random.default_rng(0)
+    n, obs, act = 30, ENV.obs_size, ENV.action_size
+    o = rng.uniform(-5e-3, 5e-3, (n, obs))
+    a = rng.uniform(-1, 1, (n, act))
+    o2 = o + a * 2e-3
+    m = rng.uniform(-4e-3, 4e-3, n)
+    ctx = policy.context_features(o, a, o2, m)
+    mean, var = policy.encode(ctx)
+    j_mean, j_var = nets.encoder.apply(params["encoder"], jnp.asarray(ctx, jnp.float32))
+    np.testing.assert_allclose(mean, j_mean, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(var, j_var, atol=1e-5, rtol=1e-5)
+    post = policy.posterior(mean, var)
+    j_post = product_of_gaussians(j_mean, j_var)
+    np.testing.assert_allclose(post[0], j_post.mean, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(post[1], j_post.variance, atol=1e-5, rtol=1e-5)
+    z = rng.normal(size=(n, PEARL.latent_size))
+    j_act_mean, _ = nets.policy.apply(params["policy"], jnp.asarray(o * policy.obs_scale,
+                                                                   jnp.float32),
+                                      jnp.asarray(z, jnp.float32))
+    np.testing.assert_allclose(policy.action(o, z), np.tanh(j_act_mean), atol=1e-5)
+    assert np.std(policy.action(o, z)) > 1e-3  # not a trivially constant output
+
+
+def test_runner_imports_no_jax(exported):
+    _, _, out, _ = exported
+    code = ("import sys, numpy as np\n"
+            "from mjx_pih.deploy.runner import PearlPolicy, Adapter\n"
+            "from mjx_pih.deploy.robot import SafeRobot\n"
+            f"p = PearlPolicy.load({out!r})\n"
+            "ad = Adapter(p, 'single')\n"
+            "a = ad.act(np.zeros(p.obs_size)); ad.observe(np.zeros(3), a, np.zeros(3), 0.0, False)\n"
+            "print('JAXFREE', not any(m == 'jax' or m.startswith(('jax.', 'flax', 'optax', "
+            "'mujoco.mjx')) for m in sys.modules))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=True)
+    assert "JAXFREE True" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_adapter_modes_update_at_stated_moments(exported):
+    _, _, out, _ = exported
+    policy = PearlPolicy.load(out)
+    for mode, expected in (("single", 5), ("trajectory", 2)):
+        ad = Adapter(policy, mode)
+        for t in range(5):
+            o = np.full(3, 1e-3 * t)
+            ad.observe(o, ad.act(o), o, 1e-3, episode_ended=t in (1, 4))
+        assert ad.updates == expected
+
+
+class CountingRobot:
+    def __init__(self, pose=(0.0, 0.0, 0.01)):
+        self.p = np.asarray(pose, float)
+        self.moves = []
+        self.stopped = False
+        self.force = np.zeros(6)
+
+    def read_pose(self):
+        return self.p.copy()
+
+    def move(self, delta):
+        self.moves.append(np.asarray(delta))
+        self.p = self.p + delta
+
+    def read_wrench(self):
+        return self.force
+
+    def grab_image(self):
+        return np.zeros((4, 4, 3), np.uint8)
+
+    def stop(self):
+        self.stopped = True
+
+
+def _corrupt(src, dst, how):
+    shutil.copytree(src, dst)
+    params = os.path.join(dst, export_format.PARAMS_FILE)
+    manifest_path = os.path.join(dst, export_format.MANIFEST_FILE)
+    with open(manifest_path) as f:
+        manifest = json.load(f)
+    arrays = dict(np.load(params))
+    name = sorted(arrays)[0]
+    if how == "missing":
+        os.remove(params)
+    elif how == "shape":
+        manifest["layers"][0]["shape"] = [1, 2, 3]
+    elif how == "tampered":
+        arrays[name] = arrays[name] + 1e-3
+        np.savez(params, **arrays)
+    elif how == "version":
+        manifest["format_version"] = 99
+    elif how == "pickle":
+        with open(params, "wb") as f:
+            np.save(f, np.array([{"evil": 1}], dtype=object), allow_pickle=True)
+    elif how == "nan":
+        arrays[name] = arrays[name] * np.nan
+        np.savez(params, **arrays)
+        manifest["layers"][0]["sha256"] = export_format.sha256(arrays[name].astype(np.float32))
+    with open(manifest_path, "w") as f:
+        json.dump(manifest, f)
+
+
+@pytest.mark.parametrize("how, message", [
+    ("missing", "missing"), ("shape", "shape"), ("tampered", "checksum"),
+    ("version", "format version"), ("pickle", "pickle|plain"), ("nan", "NaN"),
+])
+def test_bad_exports_refused_before_any_move(exported, tmp_path, how, message):
+    _, _, out, _ = exported
+    bad = str(tmp_path / how)
+    _corrupt(out, bad, how)
+    robot = CountingRobot()
+    with pytest.raises(export_format.ExportError, match=message):
+        PearlPolicy.load(bad)  # the runner loads before it ever commands the robot
+    assert robot.moves == []
+
+
+def _safe(robot):
+    low, high = [-0.06, -0.06, -0.01], [0.06, 0.06, 0.03]
+    return SafeRobot(robot, [2e-3] * 3, low, high, force_limit=20.0), np.array(low), np.array(high)
+
+
+def test_fuzz_commands_stay_in_bounds():
+    rng = np.random.default_rng(0)
+    robot = CountingRobot()
+    safe, low, high = _safe(robot)
+    for _ in range(2000):
+        kind = rng.integers(0, 3)
+        action = (rng.uniform(-1, 1, 3) if kind == 0 else
+                  np.sign(rng.normal(size=3)) * (1.0 if kind == 1 else 1.0 - 1e-9))
+        delta = safe.command(action)
+        assert np.all(np.abs(delta) <= 2e-3 + 1e-12)
+        assert np.all(robot.p >= low - 1e-12) and np.all(robot.p <= high + 1e-12)
+    for bad in ([np.nan, 0, 0], [np.inf, 0, 0], [1e9, 0, 0], [-1.5, 0, 0]):
+        before = len(robot.moves)
+        with pytest.raises(SafetyStop):
+            safe.command(np.array(bad, float))
+        assert len(robot.moves) == before and robot.stopped
+
+
+def test_force_limit_and_workspace_stop():
+    robot = CountingRobot()
+    safe, _, _ = _safe(robot)
+    robot.force = np.array([0.0, 0.0, 25.0, 0, 0, 0])
+    with pytest.raises(SafetyStop, match="force"):
+        safe.command(np.zeros(3))
+    robot = CountingRobot(pose=(0.5, 0.0, 0.0))
+    safe, _, _ = _safe(robot)
+    with pytest.raises(SafetyStop, match="workspace"):
+        safe.command(np.zeros(3))
+    assert robot.moves == []
