@@ -18,16 +18,16 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as on a robot's controller
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import jax  # noqa: E402  (export side only; the timed runner is numpy)
-import numpy as np  # noqa: E402
+import jax
+import numpy as np
 
-from benchmarks.common import run_header, write_result  # noqa: E402
-from mjx_pih.deploy.runner import Adapter, PearlPolicy  # noqa: E402
-from mjx_pih.env_config import EnvConfig  # noqa: E402
-from mjx_pih.export import export_params  # noqa: E402
-from mjx_pih.pearl.config import PearlConfig  # noqa: E402
-from mjx_pih.pearl.context import context_size  # noqa: E402
-from mjx_pih.pearl.networks import make_networks  # noqa: E402
+from benchmarks.common import run_header, write_result
+from mjx_pih.deploy.runner import Adapter, PearlPolicy
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.export import export_params
+from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.pearl.context import context_size
+from mjx_pih.pearl.networks import make_networks
 
 
 def main(argv=None) -> int:

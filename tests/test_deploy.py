@@ -122,7 +122,7 @@ def _corrupt(src, dst, how):
     with open(manifest_path) as f:
         manifest = json.load(f)
     arrays = dict(np.load(params))
-    name = sorted(arrays)[0]
+    name = min(arrays)
     if how == "missing":
         os.remove(params)
     elif how == "shape":
