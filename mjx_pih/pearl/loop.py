@@ -62,9 +62,10 @@ def _finite(tree) -> bool:
 
 
 def _evaluate(trainer, params, tasks, key, options):
+    """Success within eval_steps of single-transition adaptation, and the trials' mean return."""
     result = adapt(trainer, params, tasks, key, options.eval_steps, "single",
                    options.eval_trials)
-    return jnp.mean(result.first_success <= options.eval_steps)
+    return jnp.mean(result.first_success <= options.eval_steps), jnp.mean(result.returns)
 
 
 def default_task_sets(env, config: PearlConfig, num_test_tasks: int):
@@ -141,8 +142,9 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
                **metrics}
         if step % options.eval_every == 0 or step == config.iterations:
             k = jax.random.fold_in(eval_key, step)
-            row["train_success"] = float(evaluate(state.params, jnp.asarray(train_tasks), k))
-            row["test_success"] = float(evaluate(state.params, test_tasks, k))
+            for name, tasks in (("train", jnp.asarray(train_tasks)), ("test", test_tasks)):
+                success, ret = evaluate(state.params, tasks, k)
+                row[f"{name}_success"], row[f"{name}_return"] = float(success), float(ret)
         rows.append(row)
         _write_rows(run_dir, rows)
         if writer is not None:

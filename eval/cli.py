@@ -1,0 +1,84 @@
+"""``mjx-pih-eval``: adaptation curves of trained runs, as JSON and figures.
+
+Each ``--run-dir`` is one seed of the same variant; their curves are averaged (std bands).
+
+  mjx-pih-eval --run-dir runs/MP_paper_s0 runs/MP_paper_s1 --out results/mp --variant MP
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(prog="mjx-pih-eval", description=__doc__.splitlines()[0])
+    parser.add_argument("--run-dir", nargs="+", required=True, help="one run dir per seed")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--test-tasks", type=int, default=16)
+    parser.add_argument("--ood-tasks", type=int, default=16)
+    parser.add_argument("--variant", default=None, help="expected variant (checked)")
+    parser.add_argument("--latent-size", type=int, default=None, help="expected (checked)")
+    args = parser.parse_args(argv)
+    if args.steps < 1 or args.trials < 1:
+        parser.error("--steps and --trials must be >= 1")
+    for run in args.run_dir:
+        if not os.path.isfile(os.path.join(run, "config.json")):
+            parser.error(f"{run} is not a training run (no config.json)")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import jax
+    import numpy as np
+
+    from eval import plots
+    from mjx_pih import tasks as tasks_lib
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.evaluation import adaptation_curves, check_run_matches, save_curves
+    from mjx_pih.export import load_run_configs
+    from mjx_pih.pearl.loop import metrics_table, restore_params
+
+    configs = [load_run_configs(run) for run in args.run_dir]
+    pearl, env_config = configs[0]
+    try:
+        for run_pearl, _ in configs:
+            check_run_matches(run_pearl, args.variant, args.latent_size)
+            check_run_matches(run_pearl, pearl.variant, pearl.latent_size)
+    except ValueError as err:
+        print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
+        return 2
+    env = PegInHoleEnv(env_config)
+    states = [restore_params(run, env, cfg)[1] for run, (cfg, _) in zip(args.run_dir, configs)]
+    trainer = restore_params(args.run_dir[0], env, pearl)[0]
+    params = jax.tree.map(lambda *xs: np.stack(xs), *[s.params for s in states])
+    task_sets = {
+        "training": tasks_lib.training_tasks(env_config, pearl.num_train_tasks, pearl.seed),
+        "test": tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),
+        "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, pearl.seed),
+    }
+    curves = adaptation_curves(trainer, params, task_sets, args.steps, args.trials,
+                               jax.random.PRNGKey(0))
+    os.makedirs(args.out, exist_ok=True)
+    save_curves(os.path.join(args.out, "curves.json"), curves)
+    label = pearl.variant
+    plots.success_figure({label: curves}, os.path.join(args.out, "success.png"))
+    plots.training_figure({f"{label} s{i}": metrics_table(run)
+                           for i, run in enumerate(args.run_dir)},
+                          os.path.join(args.out, "training.png"))
+    plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
+                             os.path.join(args.out, "tasks.png"), env_config.train_offset_mm)
+    for name, entry in curves["sets"].items():
+        for mode in ("trajectory", "single"):
+            print(f"{name:9s} {mode:10s}: success after {args.steps} steps "
+                  f"{100 * entry[mode]['mean'][-1]:5.1f}% ± {100 * entry[mode]['std'][-1]:.1f}")
+    print(f"wrote {args.out}/curves.json, success.png, training.png, tasks.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,91 @@
+"""Figures in the style of the paper's (matplotlib, written to PNG files)."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+MODE_LABELS = {"trajectory": "trajectory-based", "single": "single-transition"}
+
+
+def success_figure(curves_by_agent: dict[str, dict], path: str) -> str:
+    """Success rate vs cumulative adaptation steps: one panel per (mode, task set)."""
+    first = next(iter(curves_by_agent.values()))
+    sets = list(first["sets"])
+    modes = [m for m in ("trajectory", "single") if m in first["sets"][sets[0]]]
+    fig, axes = plt.subplots(len(modes), len(sets), figsize=(4 * len(sets), 3 * len(modes)),
+                             squeeze=False)
+    for i, mode in enumerate(modes):
+        for j, name in enumerate(sets):
+            ax = axes[i][j]
+            for agent, curves in curves_by_agent.items():
+                entry = curves["sets"].get(name, {}).get(mode)
+                if entry is None:
+                    continue
+                mean, std = np.asarray(entry["mean"]), np.asarray(entry["std"])
+                steps = np.arange(1, mean.size + 1)
+                ax.plot(steps, 100 * mean, label=agent)
+                ax.fill_between(steps, 100 * (mean - std), 100 * (mean + std), alpha=0.2)
+            ax.set_title(f"{name} tasks, {MODE_LABELS[mode]}")
+            ax.set_xlabel("cumulative adaptation steps")
+            ax.set_ylabel("success rate [%]")
+            ax.set_ylim(-2, 102)
+            ax.grid(alpha=0.3)
+    axes[0][0].legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+TRAINING_COLUMNS = ("train_return", "test_return", "train_success", "test_success")
+
+
+def training_figure(rows_by_agent: dict[str, list[dict]], path: str,
+                    columns=TRAINING_COLUMNS) -> str:
+    """Metrics per training iteration, one panel per column any run logged."""
+    logged = {k for rows in rows_by_agent.values() for r in rows for k in r}
+    columns = [c for c in columns if c in logged] or ["critic_loss"]
+    fig, axes = plt.subplots(1, len(columns), figsize=(4.5 * len(columns), 3), squeeze=False)
+    for ax, column in zip(axes[0], columns):
+        for agent, rows in rows_by_agent.items():
+            data = [(r["iteration"], r[column]) for r in rows if column in r]
+            if not data:
+                continue
+            it, value = np.asarray(data).T
+            ax.plot(it, value, label=agent)
+        ax.set_title(column.replace("_", " "))
+        ax.set_xlabel("training iteration")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def task_layout_figure(task_sets_mm: dict[str, np.ndarray], path: str, delta_mm: float) -> str:
+    """Actual hole offsets of each task set relative to the estimated hole (paper Fig. 6d)."""
+    fig, ax = plt.subplots(figsize=(4, 4))
+    for name, tasks in task_sets_mm.items():
+        tasks = np.asarray(tasks)
+        ax.scatter(tasks[:, 0], tasks[:, 1], s=14, label=name)
+    ax.add_patch(plt.Rectangle((-delta_mm, -delta_mm), 2 * delta_mm, 2 * delta_mm, fill=False,
+                               ls="--", color="gray", label=f"±{delta_mm:g} mm"))
+    ax.scatter([0], [0], marker="+", color="k", s=80, label="estimated hole")
+    ax.set_xlabel("dx [mm]")
+    ax.set_ylabel("dy [mm]")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

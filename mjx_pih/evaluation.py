@@ -1,0 +1,94 @@
+"""Adaptation evaluation: success rate against cumulative adaptation steps (paper §V-A).
+
+For every task set and both adaptation modes, all trials of all tasks (and all seeds) run as
+one batched, jitted rollout (``vmap`` over seeds of ``pearl.adaptation.adapt``). Curves are
+saved as a versioned JSON; ``load_curves`` checks it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_pih.pearl.adaptation import MODES, adapt, success_curve
+
+SCHEMA_VERSION = 1
+
+
+def adaptation_curves(trainer, params, task_sets: dict[str, np.ndarray], steps: int,
+                      trials: int, key: jax.Array, modes=MODES) -> dict:
+    """Success-vs-steps curves; ``params`` has a leading seed axis.
+
+    Returns a JSON-ready dict: per set and mode the mean and std across seeds, the per-seed
+    curves, and the mean return of the trials.
+    """
+    seeds = jax.tree.leaves(params)[0].shape[0]
+    curves = {"schema_version": SCHEMA_VERSION, "variant": trainer.config.variant,
+              "latent_size": trainer.config.latent_size, "steps": steps,
+              "trials_per_task": trials, "seeds": seeds, "sets": {}}
+    for name, tasks in task_sets.items():
+        tasks = jnp.asarray(tasks, jnp.float32)
+        entry = {"tasks_mm": (np.asarray(tasks[:, :2]) * 1e3).tolist()}
+        for mode in modes:
+            def one(p, k, mode=mode, tasks=tasks):
+                result = adapt(trainer, p, tasks, k, steps, mode, trials)
+                return success_curve(result, steps), jnp.mean(result.returns)
+
+            keys = jax.random.split(jax.random.fold_in(key, len(entry)), seeds)
+            curve, returns = jax.jit(jax.vmap(one))(params, keys)
+            curve = np.asarray(curve)
+            entry[mode] = {"mean": curve.mean(0).tolist(), "std": curve.std(0).tolist(),
+                           "per_seed": curve.tolist(),
+                           "mean_return": float(np.mean(np.asarray(returns)))}
+        curves["sets"][name] = entry
+    return curves
+
+
+def steps_to_reach(curve, level: float) -> int | None:
+    """First cumulative step at which a success curve reaches ``level`` (None if never)."""
+    hits = np.nonzero(np.asarray(curve) >= level)[0]
+    return int(hits[0]) + 1 if hits.size else None
+
+
+def save_curves(path: str, curves: dict) -> None:
+    _check(curves)
+    with open(path, "w") as f:
+        json.dump(curves, f, indent=1)
+
+
+def load_curves(path: str) -> dict:
+    with open(path) as f:
+        curves = json.load(f)
+    _check(curves)
+    return curves
+
+
+def _check(curves: dict) -> None:
+    if curves.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(f"curves schema version {curves.get('schema_version')!r}, expected "
+                         f"{SCHEMA_VERSION}")
+    for key in ("variant", "latent_size", "steps", "trials_per_task", "seeds", "sets"):
+        if key not in curves:
+            raise ValueError(f"curves JSON lacks {key!r}")
+    for name, entry in curves["sets"].items():
+        for mode in (m for m in MODES if m in entry):
+            for field in ("mean", "std"):
+                if len(entry[mode][field]) != curves["steps"]:
+                    raise ValueError(f"{name}/{mode}/{field} has {len(entry[mode][field])} "
+                                     f"points, expected {curves['steps']}")
+            if len(entry[mode]["per_seed"]) != curves["seeds"]:
+                raise ValueError(f"{name}/{mode} has curves for "
+                                 f"{len(entry[mode]['per_seed'])} seeds, expected "
+                                 f"{curves['seeds']}")
+
+
+def check_run_matches(pearl_config, variant: str | None, latent_size: int | None) -> None:
+    """Clear error when a checkpoint is evaluated as another variant or latent size."""
+    if variant is not None and variant != pearl_config.variant:
+        raise ValueError(f"the checkpoint is a {pearl_config.variant} run, not {variant}")
+    if latent_size is not None and latent_size != pearl_config.latent_size:
+        raise ValueError(f"the checkpoint has latent size {pearl_config.latent_size}, not "
+                         f"{latent_size}")
