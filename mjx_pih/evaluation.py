@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_pih.pearl.adaptation import MODES, adapt, success_curve
+from mjx_pih.pearl.adaptation import MODES, adapt
 
 SCHEMA_VERSION = 1
 
@@ -22,28 +22,33 @@ def adaptation_curves(trainer, params, task_sets: dict[str, np.ndarray], steps: 
                       trials: int, key: jax.Array, modes=MODES) -> dict:
     """Success-vs-steps curves; ``params`` has a leading seed axis.
 
-    Returns a JSON-ready dict: per set and mode the mean and std across seeds, the per-seed
-    curves, and the mean return of the trials.
+    All sets are concatenated (tasks are data), so each mode is one jitted rollout of every
+    trial of every task for all seeds. Returns a JSON-ready dict: per set and mode the mean
+    and std across seeds, the per-seed curves, and the mean return of the trials.
     """
     seeds = jax.tree.leaves(params)[0].shape[0]
+    names = list(task_sets)
+    arrays = [np.asarray(task_sets[name], np.float32) for name in names]
+    bounds = np.cumsum([0] + [a.shape[0] * trials for a in arrays])
+    all_tasks = jnp.asarray(np.concatenate(arrays))
     curves = {"schema_version": SCHEMA_VERSION, "variant": trainer.config.variant,
               "latent_size": trainer.config.latent_size, "steps": steps,
-              "trials_per_task": trials, "seeds": seeds, "sets": {}}
-    for name, tasks in task_sets.items():
-        tasks = jnp.asarray(tasks, jnp.float32)
-        entry = {"tasks_mm": (np.asarray(tasks[:, :2]) * 1e3).tolist()}
-        for mode in modes:
-            def one(p, k, mode=mode, tasks=tasks):
-                result = adapt(trainer, p, tasks, k, steps, mode, trials)
-                return success_curve(result, steps), jnp.mean(result.returns)
+              "trials_per_task": trials, "seeds": seeds,
+              "sets": {name: {"tasks_mm": (a[:, :2] * 1e3).tolist()}
+                       for name, a in zip(names, arrays)}}
+    for index, mode in enumerate(modes):
+        def one(p, k, mode=mode):
+            result = adapt(trainer, p, all_tasks, k, steps, mode, trials)
+            return result.first_success, result.returns
 
-            keys = jax.random.split(jax.random.fold_in(key, len(entry)), seeds)
-            curve, returns = jax.jit(jax.vmap(one))(params, keys)
-            curve = np.asarray(curve)
-            entry[mode] = {"mean": curve.mean(0).tolist(), "std": curve.std(0).tolist(),
-                           "per_seed": curve.tolist(),
-                           "mean_return": float(np.mean(np.asarray(returns)))}
-        curves["sets"][name] = entry
+        keys = jax.random.split(jax.random.fold_in(key, index), seeds)
+        first, returns = map(np.asarray, jax.jit(jax.vmap(one))(params, keys))
+        k = np.arange(1, steps + 1)
+        for name, lo, hi in zip(names, bounds[:-1], bounds[1:]):
+            curve = np.mean(first[:, None, lo:hi] <= k[None, :, None], axis=2)  # (seeds, steps)
+            curves["sets"][name][mode] = {
+                "mean": curve.mean(0).tolist(), "std": curve.std(0).tolist(),
+                "per_seed": curve.tolist(), "mean_return": float(returns[:, lo:hi].mean())}
     return curves
 
 

@@ -1,0 +1,230 @@
+"""OP / MP / MR (× seeds) and SAC from scratch on CPSH, with the paper's claims table.
+
+One setting per call (``--setting position`` or ``orientation``); merge settings with
+``--merge``. For each variant: meta-train all seeds in one compile (``vmap``), then adaptation
+curves (both modes) on the training, in-distribution test and OOD task sets. SAC from scratch
+(m as reward, the paper's baseline) trains on each of ``--sac-tasks`` test tasks and records
+success against its own env steps. Writes ``compare_<setting>.json``, figures, and prints the
+claims table (SPEC §4) with the measured value beside each claim.
+
+  python -m benchmarks.compare_variants --setting position --preset paper --seeds 3 \
+      --out-dir benchmarks/results/compare
+  python -m benchmarks.compare_variants --merge benchmarks/results/compare/compare_*.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import glob
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import run_header, write_result
+from mjx_pih import tasks as tasks_lib
+from mjx_pih.env import PegInHoleEnv
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.evaluation import adaptation_curves, steps_to_reach
+from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.config import preset, sac_from_scratch
+from mjx_pih.pearl.train import make_trainer
+
+
+def train_variant(env, config, seeds, train_tasks, log):
+    trainer = make_trainer(env, config, train_tasks)
+    state = jax.jit(jax.vmap(trainer.init))(
+        jax.random.split(jax.random.PRNGKey(config.seed), seeds))
+    step = jax.jit(jax.vmap(trainer.iteration))
+    t0 = time.perf_counter()
+    for i in range(config.iterations):
+        state, metrics = step(state)
+        if (i + 1) % max(1, config.iterations // 5) == 0:
+            log(f"  {config.variant} iter {i + 1}/{config.iterations} critic "
+                f"{float(np.mean(metrics['critic_loss'])):.3f} posterior-success "
+                f"{float(np.mean(metrics.get('posterior_success', np.nan))):.2f} "
+                f"({time.perf_counter() - t0:.0f} s)")
+    jax.block_until_ready(state)
+    return trainer, state, time.perf_counter() - t0
+
+
+def sac_curve(env, base, task, iterations, trials, key):
+    """SAC from scratch on one task: success of the deterministic policy after each iteration."""
+    config = sac_from_scratch("m", **base)
+    trainer = make_trainer(env, config, np.asarray(task)[None])
+    state = jax.jit(trainer.init)(key)
+    step = jax.jit(trainer.iteration)
+    length = env.config.episode_length
+    evaluate = jax.jit(lambda p, k: jnp.mean(
+        adapt(trainer, p, jnp.asarray(task)[None], k, length, "single", trials).first_success
+        <= length))
+    env_steps, success = [], []
+    for i in range(iterations):
+        state, _ = step(state)
+        env_steps.append(int(state.env_steps))
+        success.append(float(evaluate(state.params, jax.random.fold_in(key, i))))
+    return env_steps, success
+
+
+def claims(result: dict, level: float = 0.95) -> list[dict]:
+    """The paper's simulation claims (SPEC §4) beside the measured values."""
+    rows = []
+    for setting, data in result["settings"].items():
+        curves = data["curves"]
+        k = min(100, data["adapt_steps"])
+
+        def at(variant, task_set, mode, step=k, curves=curves):
+            entry = curves.get(variant, {}).get("sets", {}).get(task_set, {}).get(mode)
+            return None if entry is None else entry["mean"][step - 1]
+
+        if setting == "position":
+            for task_set in ("training", "test"):
+                for mode in ("trajectory", "single"):
+                    v = at("MP", task_set, mode)
+                    rows.append({"setting": setting,
+                                 "claim": f"MP 100% on {task_set} tasks within ~100 steps "
+                                          f"({mode})",
+                                 "measured": v, "reached": v is not None and v >= level})
+            last = data["adapt_steps"]
+            mp, op = at("MP", "OOD", "single", last), at("OP", "OOD", "single", last)
+            rows.append({"setting": setting, "claim": "MP >= 80% on OOD tasks where OP fails",
+                         "measured": {"MP": mp, "OP": op},
+                         "reached": mp is not None and op is not None and mp >= 0.8 and op < mp})
+            mr, mpv = at("MR", "test", "single"), at("MP", "test", "single")
+            rows.append({"setting": setting, "claim": "MR below MP (test, single, 100 steps)",
+                         "measured": {"MR": mr, "MP": mpv},
+                         "reached": mr is not None and mpv is not None and mr < mpv})
+            sac = data.get("sac")
+            if sac:
+                mp_steps = steps_to_reach(curves["MP"]["sets"]["test"]["single"]["mean"], 0.9)
+                sac_steps = [steps_to_reach(s, 0.9) for s in sac["success"]]
+                reached = [s for s in sac_steps if s is not None]
+                sac_env = ([sac["env_steps"][i][s - 1] for i, s in enumerate(sac_steps)
+                            if s is not None])
+                ratio = (np.mean(sac_env) / mp_steps) if (sac_env and mp_steps) else None
+                rows.append({"setting": setting,
+                             "claim": "SAC from scratch needs >= 5x MP's steps (to 90%)",
+                             "measured": {"MP_steps": mp_steps, "SAC_env_steps": sac_env,
+                                          "SAC_tasks_reaching_90pct": len(reached),
+                                          "ratio": ratio},
+                             "reached": ratio is not None and ratio >= 5.0
+                             or (mp_steps is not None and not reached)})
+        else:
+            for mode in ("trajectory", "single"):
+                mp, op = at("MP", "test", mode), at("OP", "test", mode)
+                rows.append({"setting": setting,
+                             "claim": f"yaw uncertainty: MP >= 90% (test, {mode}) and OP far "
+                                      "lower",
+                             "measured": {"MP": mp, "OP": op},
+                             "reached": mp is not None and op is not None and mp >= 0.9
+                             and op <= mp - 0.5})
+    return rows
+
+
+def print_claims(rows):
+    print(f"{'setting':12s} {'reached':8s} claim — measured")
+    for r in rows:
+        measured = r["measured"]
+        if isinstance(measured, float):
+            measured = f"{100 * measured:.1f}%"
+        print(f"{r['setting']:12s} {'yes' if r['reached'] else 'NO':8s} {r['claim']} — "
+              f"{measured}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--setting", default="position", choices=["position", "orientation"])
+    parser.add_argument("--variants", nargs="+", default=["OP", "MP", "MR"])
+    parser.add_argument("--preset", default="smoke")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--grad-steps", type=int, default=None)
+    parser.add_argument("--adapt-steps", type=int, default=150)
+    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--test-tasks", type=int, default=16)
+    parser.add_argument("--ood-tasks", type=int, default=16)
+    parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
+    parser.add_argument("--sac-iterations", type=int, default=30)
+    parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out-dir", default="benchmarks/results/compare")
+    args = parser.parse_args(argv)
+
+    if args.merge is not None:
+        files = [f for pattern in args.merge for f in sorted(glob.glob(pattern))]
+        if not files:
+            parser.error("--merge matched no files")
+        parts = []
+        for path in files:
+            with open(path) as f:
+                parts.append(json.load(f))
+        merged = {**parts[0], "settings": {k: v for p in parts for k, v in p["settings"].items()},
+                  "merged_from": files}
+        merged["claims"] = claims(merged)
+        print_claims(merged["claims"])
+        write_result(os.path.join(args.out_dir, "compare_merged.json"), merged)
+        return 0
+
+    def log(line):
+        print(line, flush=True)
+
+    t_start = time.perf_counter()
+    env_config = EnvConfig(variant=args.setting)
+    env = PegInHoleEnv(env_config)
+    latent = 5 if args.setting == "orientation" else 2
+    overrides = {"latent_size": latent}
+    if args.iterations is not None:
+        overrides["iterations"] = args.iterations
+    if args.grad_steps is not None:
+        overrides["grad_steps"] = args.grad_steps
+    base = preset(args.preset, **overrides)
+    train_tasks = tasks_lib.training_tasks(env_config, base.num_train_tasks, base.seed)
+    task_sets = {"training": train_tasks,
+                 "test": tasks_lib.test_tasks(env_config, args.test_tasks, base.seed),
+                 "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, base.seed)}
+    setting = {"adapt_steps": args.adapt_steps, "trials": args.trials, "seeds": args.seeds,
+               "pearl_config": dataclasses.asdict(base), "curves": {}, "timing_s": {}}
+    for variant in args.variants:
+        config = dataclasses.replace(base, variant=variant)
+        log(f"{args.setting}: training {variant} × {args.seeds} seeds")
+        trainer, state, train_s = train_variant(env, config, args.seeds, train_tasks, log)
+        t0 = time.perf_counter()
+        setting["curves"][variant] = adaptation_curves(
+            trainer, state.params, task_sets, args.adapt_steps, args.trials,
+            jax.random.PRNGKey(1))
+        setting["timing_s"][variant] = {"train": train_s, "eval": time.perf_counter() - t0,
+                                        "env_steps_per_seed": int(state.env_steps[0])}
+    if args.sac_tasks and args.setting == "position":
+        sac_base = {k: v for k, v in dataclasses.asdict(base).items()
+                    if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",
+                                 "iterations")}
+        sac_base["hidden"] = tuple(sac_base["hidden"])
+        runs = [sac_curve(env, sac_base, task, args.sac_iterations, 4, jax.random.PRNGKey(i))
+                for i, task in enumerate(task_sets["test"][: args.sac_tasks])]
+        setting["sac"] = {"env_steps": [r[0] for r in runs], "success": [r[1] for r in runs]}
+    result = {**run_header("compare_variants", "benchmarks.compare_variants", argv,
+                           args.commit),
+              "settings": {args.setting: setting},
+              "wall_clock_s": time.perf_counter() - t_start}
+    result["claims"] = claims(result)
+    print_claims(result["claims"])
+    os.makedirs(args.out_dir, exist_ok=True)
+    from eval import plots
+
+    plots.success_figure(setting["curves"],
+                         os.path.join(args.out_dir, f"success_{args.setting}.png"))
+    plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
+                             os.path.join(args.out_dir, f"tasks_{args.setting}.png"),
+                             env_config.train_offset_mm)
+    write_result(os.path.join(args.out_dir, f"compare_{args.setting}.json"), result)
+    log(f"wall clock {result['wall_clock_s']:.0f} s on {result['device']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
