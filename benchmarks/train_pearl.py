@@ -42,6 +42,8 @@ def main(argv=None) -> int:
     parser.add_argument("--test-tasks", type=int, default=8)
     parser.add_argument("--eval-every", type=int, default=0,
                         help="also evaluate every N iterations (0: only at the end)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="PearlConfig overrides, e.g. gamma=0.95 kl_weight=0.05")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
     args = parser.parse_args(argv)
@@ -50,7 +52,15 @@ def main(argv=None) -> int:
         overrides["iterations"] = args.iterations
     if args.grad_steps is not None:
         overrides["grad_steps"] = args.grad_steps
-    config = preset(args.preset, **overrides)
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set takes FIELD=VALUE, got {item!r}")
+        overrides[field] = _parse_value(value)
+    try:
+        config = preset(args.preset, **overrides)
+    except ValueError as err:
+        parser.error(str(err))
     if args.seeds < 1 or args.trials < 1 or args.adapt_steps < 1:
         parser.error("--seeds, --trials and --adapt-steps must be >= 1")
 
@@ -132,6 +142,15 @@ def main(argv=None) -> int:
           f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
     write_result(args.out, result)
     return 0
+
+
+def _parse_value(text: str):
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
 
 
 if __name__ == "__main__":
