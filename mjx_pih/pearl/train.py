@@ -20,7 +20,7 @@ from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.context import Transition, context_features, context_size, reward_signal
 from mjx_pih.pearl.losses import make_losses
 from mjx_pih.pearl.networks import make_networks, sample_action
-from mjx_pih.pearl.posterior import product_of_gaussians, sample
+from mjx_pih.pearl.posterior import sample
 from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
 
 
@@ -211,11 +211,3 @@ def place(state: TrainingState, mesh) -> TrainingState:
         rl_buffer=state.rl_buffer._replace(data=jax.device_put(state.rl_buffer.data, by_task)),
         encoder_buffer=state.encoder_buffer._replace(
             data=jax.device_put(state.encoder_buffer.data, by_task)))
-
-
-def posterior_from_context(trainer: Trainer, params, context: Transition, mask=None):
-    """Posterior of each task from raw context transitions (tasks, n, ...)."""
-    mean, var = trainer.networks.encoder.apply(
-        params["encoder"], context_features(trainer.config.variant, context,
-                                            trainer.scales["obs"], trainer.scales["signal"]))
-    return product_of_gaussians(mean, var, mask)
