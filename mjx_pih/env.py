@@ -166,9 +166,13 @@ class PegInHoleEnv(Env):
         # A physics blow-up restarts this env's episode on its task; neighbours are untouched.
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         fresh = self.reset_task(key_reset, task)
-        fresh = fresh.replace(metrics=dict(fresh.metrics, nonfinite_reset=jnp.float32(1.0)))
+        # Keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) keep in info/metrics
+        # carry over; the fresh episode's own entries replace the rest.
+        fresh = fresh.replace(
+            info={**stepped.info, **fresh.info},
+            metrics={**stepped.metrics, **fresh.metrics, "nonfinite_reset": jnp.float32(1.0)})
         stepped = stepped.replace(
-            metrics=dict(stepped.metrics, nonfinite_reset=jnp.float32(0.0)))
+            metrics={**stepped.metrics, "nonfinite_reset": jnp.float32(0.0)})
         return jax.tree.map(lambda new, ok: jnp.where(finite, ok, new), fresh, stepped)
 
     # --- internals --------------------------------------------------------------------

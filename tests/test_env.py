@@ -204,3 +204,18 @@ def test_brax_reset_samples_training_distribution(env):
     task = np.asarray(state.info["task"])
     assert np.all(np.abs(task[:, :2]) <= 4 * MM) and task[:, :2].std() > 1.5 * MM
     assert np.all(task[:, 2] == 0)
+
+
+def test_brax_training_wrappers_drive_the_env(env):
+    from brax.envs.wrappers.training import wrap
+
+    wrapped = wrap(env, episode_length=3, action_repeat=1)
+    reset = jax.jit(wrapped.reset)
+    step = jax.jit(wrapped.step)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    assert state.obs.shape == (4, env.observation_size)
+    for _ in range(3):
+        state = step(state, jnp.zeros((4, env.action_size)))
+    # EpisodeWrapper truncates after 3 steps, AutoResetWrapper restarts: back at the start.
+    assert np.all(np.asarray(state.info["truncation"]) == 1)
+    np.testing.assert_allclose(np.asarray(state.obs)[:, 2], 10 * MM, atol=1e-6)
