@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
@@ -131,20 +130,14 @@ def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
     env_time = time.perf_counter() - t0
     resets = float(final.metrics["nonfinite_reset"].sum())
 
-    # Ceiling: the same mjx.step calls with the same servo targets from the same actions
-    # (so the same contacts and solver work), and nothing else of the env.
+    # Ceiling: the env's own servo phases (the same mjx.step calls with the same targets from
+    # the same actions, so the same contacts and solver work) and nothing else of the env.
     substeps = 2 * config.substeps_per_phase
-    model = env.mjx_model
     max_step = config.max_step_mm * MM
 
-    def servo(data, target):
-        data = data.replace(ctrl=target)
-        return jax.lax.fori_loop(0, config.substeps_per_phase,
-                                 lambda _, d: mjx.step(model, d), data)
-
     def physics_only(data, action):
-        data = servo(data, data.qpos.at[:2].add(action[:2] * max_step))
-        return servo(data, data.qpos.at[2].add(action[2] * max_step))
+        data = env._servo(data, data.qpos.at[:2].add(action[:2] * max_step))
+        return env._servo(data, data.qpos.at[2].add(action[2] * max_step))
 
     bare_j = jax.jit(jax.vmap(physics_only))
     t0 = time.perf_counter()
