@@ -1,52 +1,22 @@
 """Camera m: signs from uncalibrated 2-D features agree with privileged m."""
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
+from benchmarks.camera_agreement import sign_agreement
 from mjx_pih import camera as camera_lib
 from mjx_pih.env_config import CameraConfig
-from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes
 
 MM = 1e-3
 PEG_HALF, HOLE_HALF, PEG_LEN = 5 * MM, 5.5 * MM, 30 * MM
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _signs(config: CameraConfig, n: int, key):
-    """Privileged and camera x/y terms for n random (camera, hole, peg pose, move) draws."""
-
-    def one(key):
-        k = jax.random.split(key, 7)
-        cam = camera_lib.sample_camera(k[0], config)
-        hole = jnp.concatenate([jax.random.uniform(k[1], (2,), minval=-4 * MM, maxval=4 * MM),
-                                jnp.zeros(1)])
-        tip = hole + jnp.concatenate([
-            jax.random.uniform(k[2], (2,), minval=-6 * MM, maxval=6 * MM),
-            jax.random.uniform(k[3], (1,), minval=0.0, maxval=10 * MM)])
-        move = jax.random.uniform(k[4], (3,), minval=-2 * MM, maxval=2 * MM).at[2].set(0.0)
-        detect = functools.partial(camera_lib.detect_features, cam=cam, config=config,
-                                   peg_yaw=0.0, hole_top=hole, hole_yaw=0.0, peg_half=PEG_HALF,
-                                   peg_length=PEG_LEN, hole_half=HOLE_HALF)
-        before = detect(k[5], tip=tip)
-        after = detect(k[6], tip=tip + move)
-        priv = motion_to_hole_axes(tip, tip + move, hole.at[2].set(-10 * MM))
-        cam_m = camera_motion_to_hole_axes(before, after, jnp.abs(move[:2]), priv[2])
-        return priv[:2], cam_m[:2], jnp.abs(move[:2])
-
-    return jax.vmap(one)(jax.random.split(key, n))
-
-
 def _agreement(config, n=20000, seed=0):
-    priv, cam, moved = map(np.asarray, _signs(config, n, jax.random.PRNGKey(seed)))
-    big = moved > 0.5 * MM
-    detected = big & (cam != 0)
-    agree = detected & (np.sign(priv) == np.sign(cam))
-    return agree.sum() / detected.sum(), detected.sum() / big.sum()
+    row = sign_agreement(config, n, seed)
+    return row["agreement"], row["coverage"]
 
 
 def test_camera_signs_agree_with_privileged_at_default_noise():

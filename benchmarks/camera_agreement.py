@@ -1,0 +1,91 @@
+"""How often camera m's signs agree with privileged m, over random cameras, poses and moves.
+
+Draws a random (unknown) camera, a hole within ±4 mm, a peg tip within ±6 mm of it and 0-10 mm
+above the plate, and a horizontal move of up to 2 mm per axis; compares the signs of the x/y
+terms of camera m and privileged m on axis moves larger than 0.5 mm.
+
+  python -m benchmarks.camera_agreement --out benchmarks/results/camera_agreement.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import run_header, write_result
+from mjx_pih import camera as camera_lib
+from mjx_pih.env_config import CameraConfig
+from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes
+
+MM = 1e-3
+PEG_HALF, HOLE_HALF, PEG_LEN = 5 * MM, 5.5 * MM, 30 * MM
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _signs(config: CameraConfig, n: int, key):
+    def one(key):
+        k = jax.random.split(key, 7)
+        cam = camera_lib.sample_camera(k[0], config)
+        hole = jnp.concatenate([jax.random.uniform(k[1], (2,), minval=-4 * MM, maxval=4 * MM),
+                                jnp.zeros(1)])
+        tip = hole + jnp.concatenate([
+            jax.random.uniform(k[2], (2,), minval=-6 * MM, maxval=6 * MM),
+            jax.random.uniform(k[3], (1,), minval=0.0, maxval=10 * MM)])
+        move = jax.random.uniform(k[4], (3,), minval=-2 * MM, maxval=2 * MM).at[2].set(0.0)
+        detect = functools.partial(camera_lib.detect_features, cam=cam, config=config,
+                                   peg_yaw=0.0, hole_top=hole, hole_yaw=0.0, peg_half=PEG_HALF,
+                                   peg_length=PEG_LEN, hole_half=HOLE_HALF)
+        before = detect(k[5], tip=tip)
+        after = detect(k[6], tip=tip + move)
+        priv = motion_to_hole_axes(tip, tip + move, hole.at[2].set(-10 * MM))
+        cam_m = camera_motion_to_hole_axes(before, after, jnp.abs(move[:2]), priv[2])
+        return priv[:2], cam_m[:2], jnp.abs(move[:2])
+
+    return jax.vmap(one)(jax.random.split(key, n))
+
+
+def sign_agreement(config: CameraConfig, n: int = 20000, seed: int = 0) -> dict:
+    """Agreement on detected axis moves > 0.5 mm (overall, x, y) and detection coverage."""
+    priv, cam, moved = map(np.asarray, _signs(config, n, jax.random.PRNGKey(seed)))
+    big = moved > 0.5 * MM
+    detected = big & (cam != 0)
+    agree = detected & (np.sign(priv) == np.sign(cam))
+    return {"agreement": float(agree.sum() / detected.sum()),
+            "agreement_x": float(agree[:, 0].sum() / detected[:, 0].sum()),
+            "agreement_y": float(agree[:, 1].sum() / detected[:, 1].sum()),
+            "coverage": float(detected.sum() / big.sum())}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--draws", type=int, default=20000)
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out", default="benchmarks/results/camera_agreement.json")
+    args = parser.parse_args(argv)
+    base = CameraConfig()
+    cases = {"default": base}
+    cases.update({f"dropout_{p}": dataclasses.replace(base, dropout_prob=p)
+                  for p in (0.1, 0.3)})
+    cases.update({f"pixel_noise_{s}": dataclasses.replace(base, pixel_noise_px=s)
+                  for s in (0.0, 1.0, 2.0)})
+    cases["no_occlusion"] = dataclasses.replace(base, occlusion=False)
+    rows = {name: sign_agreement(cfg, args.draws) for name, cfg in cases.items()}
+    for name, row in rows.items():
+        print(f"{name:16s} agreement {100 * row['agreement']:5.1f}% (x {100 * row['agreement_x']:5.1f}"
+              f", y {100 * row['agreement_y']:5.1f})  coverage {100 * row['coverage']:5.1f}%")
+    write_result(args.out, {**run_header("camera_agreement", "benchmarks.camera_agreement",
+                                         argv, args.commit),
+                            "draws": args.draws, "camera_config": dataclasses.asdict(base),
+                            "cases": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
