@@ -53,9 +53,9 @@ def main(argv=None) -> int:
         print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
         return 2
     env = PegInHoleEnv(env_config)
-    states = [restore_params(run, env, cfg)[1] for run, (cfg, _) in zip(args.run_dir, configs)]
-    trainer = restore_params(args.run_dir[0], env, pearl)[0]
-    params = jax.tree.map(lambda *xs: np.stack(xs), *[s.params for s in states])
+    restored = [restore_params(run, env, cfg) for run, (cfg, _) in zip(args.run_dir, configs)]
+    trainer = restored[0][0]
+    params = jax.tree.map(lambda *xs: np.stack(xs), *[state.params for _, state in restored])
     task_sets = {
         "training": tasks_lib.training_tasks(env_config, pearl.num_train_tasks, pearl.seed),
         "test": tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),

@@ -63,14 +63,15 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
-    pearl = PearlConfig(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in raw["pearl"].items()})
-    env = dict(raw["env"])
-    camera = CameraConfig(**{k: tuple(v) if isinstance(v, list) else v
-                             for k, v in env.pop("camera").items()})
-    env = EnvConfig(camera=camera, **{k: tuple(v) if isinstance(v, list) else v
-                                      for k, v in env.items()})
+    pearl = PearlConfig(**_tuples(raw["pearl"]))
+    env = _tuples(raw["env"])
+    env = EnvConfig(camera=CameraConfig(**_tuples(env.pop("camera"))), **env)
     return pearl, env
+
+
+def _tuples(fields: dict) -> dict:
+    """JSON turned the config's tuples into lists; turn them back."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_pih.pearl.context import Transition, context_features
+from mjx_pih.pearl.context import context_features
 from mjx_pih.pearl.posterior import prior, product_of_gaussians, sample
 from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
 
@@ -40,37 +40,36 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     n = env_tasks.shape[0]
     k_reset, k_z, k_scan = jax.random.split(key, 3)
     first = reset_batch(env, k_reset, env_tasks)
-    obs_size, act_size = env.observation_size, env.action_size
-    context = Transition(jnp.zeros((n, steps, obs_size)), jnp.zeros((n, steps, act_size)),
-                         jnp.zeros((n, steps)), jnp.zeros((n, steps)),
-                         jnp.zeros((n, steps, obs_size)), jnp.zeros((n, steps)))
+    # The encoder is per transition: each step's factor is computed once and kept.
+    latent = config.latent_size
+    factors = (jnp.zeros((n, steps, latent)), jnp.ones((n, steps, latent)))
     z = sample(k_z, prior(config.latent_size, (n,)))
     if not config.use_context:  # SAC / no-context baseline: z is always 0
         z = jnp.zeros_like(z)
     zeros = jnp.zeros((n,), jnp.int32)
 
     def body(carry, inputs):
-        state, context, mask, z, first_success, updates, returns = carry
+        state, (f_mean, f_var), mask, z, first_success, updates, returns = carry
         t, k = inputs
         mean, _ = trainer.networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
         action = jnp.tanh(mean)
         nxt = jax.vmap(env.step)(state, action)
         step = transition(state, action, nxt, motion_key)
-        context = jax.tree.map(lambda c, x: c.at[:, t].set(x), context, step)
+        new_mean, new_var = trainer.networks.encoder.apply(
+            params["encoder"],
+            context_features(config.variant, step, scales["obs"], scales["signal"]))
+        f_mean, f_var = f_mean.at[:, t].set(new_mean), f_var.at[:, t].set(new_var)
         mask = mask.at[:, t].set(1.0)
         update = jnp.ones((n,), bool) if mode == "single" else nxt.done > 0
         update = update & config.use_context
-        f_mean, f_var = trainer.networks.encoder.apply(
-            params["encoder"],
-            context_features(config.variant, context, scales["obs"], scales["signal"]))
         z = jnp.where(update[:, None], sample(k, product_of_gaussians(f_mean, f_var, mask)), z)
         solved = (nxt.info["success"] > 0) & (first_success > steps)
         first_success = jnp.where(solved, t + 1, first_success)
-        carry = (auto_reset(first, nxt), context, mask, z, first_success,
+        carry = (auto_reset(first, nxt), (f_mean, f_var), mask, z, first_success,
                  updates + update.astype(jnp.int32), returns + nxt.reward)
         return carry, None
 
-    init = (first, context, jnp.zeros((n, steps)), z, jnp.full((n,), steps + 1, jnp.int32),
+    init = (first, factors, jnp.zeros((n, steps)), z, jnp.full((n,), steps + 1, jnp.int32),
             zeros, jnp.zeros((n,)))
     (_, _, _, _, first_success, updates, returns), _ = jax.lax.scan(
         body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))

@@ -114,8 +114,7 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
     start = 0
     if resume and manager.latest_step() is not None:
         start = manager.latest_step()
-        state = manager.restore(start, args=ocp.args.StandardRestore(state))
-        state = TrainingState(*state) if not isinstance(state, TrainingState) else state
+        state = _restore(manager, start, state)
         _log(options, f"resumed from iteration {start} in {ckpt_dir}")
     rows = _read_rows(run_dir, upto=start)
     writer = _tensorboard(run_dir)
@@ -172,8 +171,13 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {run_dir}")
-    state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
-    return trainer, TrainingState(*state) if not isinstance(state, TrainingState) else state
+    return trainer, _restore(manager, step, abstract)
+
+
+def _restore(manager, step: int, target) -> TrainingState:
+    """Checkpoint ``step`` restored onto ``target``'s structure, as a TrainingState."""
+    state = manager.restore(step, args=ocp.args.StandardRestore(target))
+    return state if isinstance(state, TrainingState) else TrainingState(*state)
 
 
 def _progress(step, total, row, elapsed):
