@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     parser.add_argument("--test-tasks", type=int, default=8)
     parser.add_argument("--eval-every", type=int, default=0,
                         help="also evaluate every N iterations (0: only at the end)")
+    parser.add_argument("--max-train-s", type=float, default=None,
+                        help="stop training after this many seconds (then evaluate and record "
+                             "the iterations done)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. gamma=0.95 kl_weight=0.05")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
@@ -88,14 +91,28 @@ def main(argv=None) -> int:
     compile_s = time.perf_counter() - t0
     print(f"iteration compiled in {compile_s:.1f} s", flush=True)
     history = []
+    header = run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit)
     t_train = time.perf_counter()
+    done = 0
+    eval_during_s = 0.0  # periodic evaluation time, excluded from the training rates
     for i in range(config.iterations):
         state, metrics = compiled(state)
-        if args.eval_every and (i + 1) % args.eval_every == 0 and i + 1 < config.iterations:
+        done = i + 1
+        if args.eval_every and done % args.eval_every == 0 and done < config.iterations:
+            t_eval = time.perf_counter()
             k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
             tr = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k)).mean(1)
-            history.append({"iteration": i + 1, "env_steps": int(state.env_steps[0]),
-                            "train_success": tr.tolist()})
+            te = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k)).mean(1)
+            eval_during_s += time.perf_counter() - t_eval
+            history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
+                            "train_seconds": time.perf_counter() - t_train - eval_during_s,
+                            "train_success": tr.tolist(), "test_success": te.tolist()})
+            print(f"  eval @ {done}: train {np.round(tr, 3).tolist()} test "
+                  f"{np.round(te, 3).tolist()}", flush=True)
+            # A partial record, so a run killed later still leaves what it measured.
+            write_result(args.out, {**header, "complete": False, "variant": args.variant,
+                                    "pearl_config": dataclasses.asdict(config),
+                                    "compile_s": compile_s, "history": history})
         if (i + 1) % max(1, config.iterations // 10) == 0:
             m = jax.device_get(metrics)
             print(f"iter {i + 1}/{config.iterations}: critic {float(np.mean(m['critic_loss'])):.3f}"
@@ -103,8 +120,13 @@ def main(argv=None) -> int:
                   f"{float(np.mean(m['prior_success'])):.2f} posterior-success "
                   f"{float(np.mean(m.get('posterior_success', np.nan))):.2f} "
                   f"({time.perf_counter() - t_train:.0f} s)", flush=True)
+        if (args.max_train_s is not None
+                and time.perf_counter() - t_train - eval_during_s > args.max_train_s):
+            print(f"stopping after {done} iterations: --max-train-s {args.max_train_s} reached",
+                  flush=True)
+            break
     jax.block_until_ready(state)
-    train_s = time.perf_counter() - t_train
+    train_s = time.perf_counter() - t_train - eval_during_s
     k = jax.random.split(jax.random.PRNGKey(7), args.seeds)
     t0 = time.perf_counter()
     train_success = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k))
@@ -114,7 +136,9 @@ def main(argv=None) -> int:
     env_steps = int(state.env_steps[0]) * args.seeds
     grad_steps = int(state.grad_steps[0]) * args.seeds
     result = {
-        **run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit),
+        **header,
+        "complete": True,
+        "iterations_done": done,
         "variant": args.variant,
         "preset": args.preset,
         "pearl_config": dataclasses.asdict(config),
@@ -125,6 +149,7 @@ def main(argv=None) -> int:
         "compile_s": compile_s,
         "train_s": train_s,
         "eval_s": eval_s,
+        "eval_during_training_s": eval_during_s,
         "env_steps_all_seeds": env_steps,
         "grad_steps_all_seeds": grad_steps,
         "env_steps_per_s": env_steps / train_s,
