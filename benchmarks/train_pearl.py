@@ -25,6 +25,7 @@ from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
+from mjx_pih.export import export_params
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.train import make_trainer
@@ -47,6 +48,8 @@ def main(argv=None) -> int:
                              "the iterations done)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. gamma=0.95 kl_weight=0.05")
+    parser.add_argument("--export-dir", default=None,
+                        help="also export each seed's params (deploy format) to DIR/seed<i>")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
     args = parser.parse_args(argv)
@@ -166,6 +169,14 @@ def main(argv=None) -> int:
           f"(compile {compile_s:.0f} s), {env_steps / train_s:,.0f} env steps/s, "
           f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
     write_result(args.out, result)
+    if args.export_dir:
+        for i in range(args.seeds):
+            params = jax.tree.map(lambda x, i=i: np.asarray(x[i]), state.params)
+            export_params(params, config, env.config, os.path.join(args.export_dir, f"seed{i}"),
+                          extra={"train_success": float(train_success[i].mean()),
+                                 "test_success": float(test_success[i].mean()),
+                                 "commit": args.commit})
+        print(f"exported {args.seeds} seeds to {args.export_dir}")
     return 0
 
 
