@@ -180,6 +180,16 @@ class EnvConfig:
                 f"contact_solref time constant {self.contact_solref[0]} s must be >= 2 · "
                 f"timestep ({2 * self.timestep} s) or contacts are unstable")
 
+    @classmethod
+    def from_dict(cls, fields: dict) -> EnvConfig:
+        """The config ``dataclasses.asdict`` wrote (JSON lists back to tuples)."""
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+        camera = fields.pop("camera", None)
+        if isinstance(camera, dict):
+            camera = CameraConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                     for k, v in camera.items()})
+        return cls(**fields, **({"camera": camera} if camera is not None else {}))
+
     # Derived sizes (metres), computed once, never traced.
     @property
     def orientation(self) -> bool:

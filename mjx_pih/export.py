@@ -10,7 +10,7 @@ import jax
 import numpy as np
 
 from mjx_pih.deploy import export_format
-from mjx_pih.env_config import CameraConfig, EnvConfig
+from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl.config import PearlConfig
 
 SENSORS = ("camera", "force")
@@ -29,7 +29,8 @@ def flatten(tree, prefix: str) -> dict[str, np.ndarray]:
 def workspace(env_config: EnvConfig) -> tuple[list[float], list[float]]:
     """Box the peg tip may occupy: over the plate, from the hole floor to 3× the start height."""
     reach = (env_config.max_offset_mm + env_config.plate_margin_mm) * MM
-    low = [-reach, -reach, -env_config.hole_depth_mm * MM]
+    # 1 mm below the hole floor: the floor stop is a soft joint limit the tip can touch past.
+    low = [-reach, -reach, -(env_config.hole_depth_mm + 1.0) * MM]
     high = [reach, reach, 3 * env_config.start_height_mm * MM]
     if env_config.orientation:
         low.append(-np.pi / 4)
@@ -64,9 +65,7 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
     pearl = PearlConfig(**_tuples(raw["pearl"]))
-    env = _tuples(raw["env"])
-    env = EnvConfig(camera=CameraConfig(**_tuples(env.pop("camera"))), **env)
-    return pearl, env
+    return pearl, EnvConfig.from_dict(raw["env"])
 
 
 def _tuples(fields: dict) -> dict:

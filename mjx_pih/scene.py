@@ -1,5 +1,8 @@
 """MJCF of the cuboid-peg / square-hole (CPSH) scene, built from an EnvConfig.
 
+Colours are for the rendered eye-in-hand camera: a grey plate lit from above, a dark hole
+(black floor, unlit inner walls), an orange peg.
+
 The hole's floor is a joint limit on z at -depth rather than a colliding box: the same stop
 for the peg (the plate top is above it everywhere) at one constraint row instead of a
 box-box pair (its geom stays, visual only, for rendering).
@@ -32,6 +35,8 @@ def cpsh_xml(config: EnvConfig) -> str:
     wall = half - hole  # width of the x walls (full plate length in y)
     wall_c = hole + wall / 2
     peg_len = config.peg_length_mm * MM
+    # Eye-in-hand camera (rendered only by the deployment sim; posed per episode there).
+    cam = [v * MM for v in config.camera.mount_offset_mm]
     kv = 2.0 * math.sqrt(config.servo_kp * config.moving_mass_kg)
     yaw_inertia = config.yaw_armature
     yaw_kv = 2.0 * math.sqrt(config.yaw_kp * yaw_inertia)
@@ -49,15 +54,19 @@ def cpsh_xml(config: EnvConfig) -> str:
 <mujoco model="cpsh">
   <option timestep="{config.timestep:g}" gravity="0 0 0" integrator="implicitfast"
           iterations="{config.solver_iterations}" ls_iterations="{config.ls_iterations}"/>
+  <visual>
+    <headlight ambient="0.25 0.25 0.25" diffuse="0.2 0.2 0.2" specular="0 0 0"/>
+    <global offwidth="640" offheight="480"/>
+  </visual>
   <default>
     <geom type="box" solref="{solref}" solimp="{solimp}" friction="{config.friction:g} 0.005 0.0001"
           rgba="0.6 0.6 0.65 1"/>
   </default>
   <worldbody>
-    <light pos="0 0 0.5" dir="0 0 -1"/>
+    <light pos="0 0 0.5" dir="0 0 -1" directional="true" diffuse="0.7 0.7 0.7"/>
     <body name="plate" mocap="true">
       <geom name="hole_floor" size="{half:g} {half:g} {base / 2:g}" pos="0 0 {-depth - base / 2:g}"
-            contype="0" conaffinity="0"/>
+            contype="0" conaffinity="0" rgba="0.05 0.05 0.05 1"/>
       <geom name="wall_xp" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{wall_c:g} 0 {-depth / 2:g}"/>
       <geom name="wall_xn" size="{wall / 2:g} {half:g} {depth / 2:g}" pos="{-wall_c:g} 0 {-depth / 2:g}"/>
       <geom name="wall_yp" size="{hole:g} {wall / 2:g} {depth / 2:g}" pos="0 {wall_c:g} {-depth / 2:g}"/>
@@ -73,8 +82,9 @@ def cpsh_xml(config: EnvConfig) -> str:
       <body name="peg">
         <geom name="peg" size="{peg:g} {peg:g} {peg_len / 2:g}" pos="0 0 {peg_len / 2:g}"
               mass="{peg_mass:g}" rgba="0.8 0.5 0.2 1"/>
-        <site name="wrist_ft" pos="0 0 {peg_len:g}"/>
+        <site name="wrist_ft" pos="0 0 {peg_len:g}" group="5"/>
       </body>
+      <camera name="wrist" mode="fixed" pos="{cam[0]:g} {cam[1]:g} {cam[2]:g}" fovy="40"/>
     </body>
   </worldbody>
   <actuator>

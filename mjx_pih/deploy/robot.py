@@ -51,6 +51,10 @@ class SafeRobot:
         if np.any(self.step_bound <= 0) or np.any(self.low >= self.high) or force_limit <= 0:
             raise ValueError("step bounds and force limit must be > 0, and low < high")
         self.force_limit = float(force_limit)
+        # Commands aim a little inside the box, so a servo's µm overshoot at a face is not
+        # mistaken for leaving it; the stop test uses the box itself.
+        margin = 0.05 * self.step_bound
+        self.aim_low, self.aim_high = self.low + margin, self.high - margin
 
     def _halt(self, message: str):
         self.robot.stop()
@@ -75,7 +79,9 @@ class SafeRobot:
             self._halt(f"policy output {action} outside [-1, 1]")
         pose = self.pose()
         delta = np.clip(action, -1.0, 1.0) * self.step_bound
-        delta = np.clip(pose + delta, self.low, self.high) - pose  # stay in the box
+        target = np.clip(pose + delta, np.minimum(self.aim_low, pose),
+                         np.maximum(self.aim_high, pose))
+        delta = target - pose  # stay in the box
         self.robot.move(delta)
         wrench = np.asarray(self.robot.read_wrench(), np.float64)
         if not np.all(np.isfinite(wrench)):

@@ -1,0 +1,141 @@
+"""mjx-pih-deploy: run an exported agent on the simulated robot with the camera-m pipeline.
+
+  MUJOCO_GL=egl mjx-pih-deploy runs/mp/export --tasks test --episodes 20 --steps 150
+
+Each episode is one adaptation trial on one hole (tasks drawn like training's: ``train`` uses
+the export's training-task seed, ``test`` the in-distribution test draw), on classic MuJoCo
+with a rendered eye-in-hand camera; m comes from OpenCV detections in those images and
+forward kinematics, never from the simulator's ground truth. Prints per-step progress and a
+success summary; ``--frames DIR`` saves every frame with the detections drawn; ``--out``
+writes a JSON record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+MM = 1e-3
+
+
+def _task_set(manifest: dict, which: str, count: int, seed: int) -> np.ndarray:
+    """Hole offsets (count, 3) in metres, drawn with numpy (no jax on the robot side)."""
+    env = manifest["env_config"]
+    rng = np.random.default_rng({"train": 10_000, "test": 20_000}[which] + seed)
+    delta = env["train_offset_mm"] * MM
+    xy = rng.uniform(-delta, delta, (count, 2))
+    yaw = np.zeros((count, 1))
+    if int(manifest["action_size"]) == 4:
+        yaw = rng.uniform(-1, 1, (count, 1)) * np.deg2rad(env["yaw_range_deg"])
+    return np.concatenate([xy, yaw], axis=1)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("export_dir")
+    parser.add_argument("--tasks", choices=["train", "test"], default="test")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=150, help="adaptation steps per trial")
+    parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--force-limit", type=float, default=30.0, help="N")
+    parser.add_argument("--frames", default=None, help="save annotated frames into DIR")
+    parser.add_argument("--quiet", action="store_true", help="no per-step lines")
+    parser.add_argument("--out", default=None, help="write the summary JSON here")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.steps < 1:
+        parser.error("--episodes and --steps must be >= 1")
+
+    from mjx_pih.deploy import export_format
+    from mjx_pih.deploy.robot import SafeRobot, SafetyStop
+    from mjx_pih.deploy.runner import PearlPolicy
+    from mjx_pih.deploy.session import TrialResult, check_deployable, run_trial, setup_from_manifest
+
+    try:
+        policy = PearlPolicy.load(args.export_dir)
+        check_deployable(policy.manifest)
+    except (export_format.ExportError, ValueError) as err:
+        print(f"mjx-pih-deploy: {err}", file=sys.stderr)
+        return 2
+    manifest = policy.manifest
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from mjx_pih.deploy import vision
+    from mjx_pih.deploy.sim_robot import SimRobot
+    from mjx_pih.env_config import EnvConfig
+
+    env_config = EnvConfig.from_dict(manifest["env_config"])
+    robot = SimRobot(env_config, seed=args.seed)
+    safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
+                     manifest["workspace_high"], args.force_limit)
+    setup = setup_from_manifest(manifest)
+    tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
+    if args.frames:
+        os.makedirs(args.frames, exist_ok=True)
+
+    results, stops = [], []
+    t_start = time.perf_counter()
+    for episode, task in enumerate(tasks):
+        robot.reset(task)
+
+        def on_step(t, info, episode=episode):
+            if not args.quiet:
+                p = info["pose"] / MM
+                print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
+                      f"{p[2]:+6.2f}) mm  m {info['m'] / MM:+5.2f} mm  "
+                      f"{'hole seen' if info['detection'].valid else 'hole hidden'}"
+                      f"{'  INSERTED' if info['success'] else ''}", flush=True)
+            if args.frames:
+                import cv2
+
+                frame = vision.draw(info["image"], info["detection"])
+                cv2.imwrite(os.path.join(args.frames, f"ep{episode:03d}_{t + 1:04d}.png"),
+                            frame[:, :, ::-1])
+
+        try:
+            result = run_trial(policy, safe, setup, args.mode, args.steps,
+                               seed=args.seed * 1000 + episode, on_step=on_step)
+            stop = None
+        except SafetyStop as err:  # the robot was halted; the episode counts as failed
+            result, stop = TrialResult(False, args.steps, 0, 0.0, 0.0, 0.0), str(err)
+            print(f"  SAFETY STOP: {err}", flush=True)
+        results.append(result)
+        stops.append(stop)
+        print(f"episode {episode + 1}/{args.episodes}: hole ({task[0] / MM:+.2f}, "
+              f"{task[1] / MM:+.2f}) mm  {'success' if result.success else 'FAILED'} after "
+              f"{result.steps} steps, hole seen in {result.detected:.0%} of moves", flush=True)
+    wall = time.perf_counter() - t_start
+    success = np.array([r.success for r in results])
+    steps = np.array([r.steps for r in results])
+    total_steps = int(steps.sum())
+    summary = {
+        "export_dir": os.path.abspath(args.export_dir),
+        "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
+        "steps": args.steps, "mode": args.mode, "seed": args.seed,
+        "success_rate": float(success.mean()),
+        "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
+        "detected_fraction": float(np.mean([r.detected for r in results])),
+        "safety_stops": sum(s is not None for s in stops),
+        "runner_ms_per_step": 1e3 * sum(r.runner_s for r in results) / total_steps,
+        "vision_ms_per_frame": 1e3 * sum(r.vision_s for r in results) / total_steps,
+        "wall_clock_s": wall,
+        "per_episode": [{"task_mm": (t[:2] / MM).tolist(), **r._asdict(), "safety_stop": s}
+                        for t, r, s in zip(tasks, results, stops, strict=True)],
+    }
+    print(f"success {success.sum()}/{len(success)} ({success.mean():.0%}) within {args.steps} "
+          f"steps on {args.tasks} tasks; runner {summary['runner_ms_per_step']:.3f} ms/step, "
+          f"detection {summary['vision_ms_per_frame']:.1f} ms/frame; {wall:.0f} s")
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(summary, f, indent=2, default=float)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""One adaptation trial on a robot: act, move, sense, build the context, adapt (NumPy only).
+
+A trial runs up to ``max_steps`` cumulative steps on one (unknown) hole, in trajectories of
+``episode_length`` steps; between trajectories the peg goes back to the start pose (straight
+up, then across, in safe steps that do not enter the context). The posterior is recomputed
+after every step (single-transition) or after every trajectory (trajectory-based) by
+``runner.Adapter``. Success is measured, as on a real robot, from forward kinematics: the peg
+tip at least ``success_depth`` below the hole's top surface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from mjx_pih.deploy import vision
+from mjx_pih.deploy.camera_m import camera_motion_terms
+from mjx_pih.deploy.robot import SafeRobot
+from mjx_pih.deploy.runner import Adapter, PearlPolicy
+
+MM = 1e-3
+
+
+class TrialResult(NamedTuple):
+    success: bool
+    steps: int  # cumulative adaptation steps until success (or max_steps)
+    posterior_updates: int
+    detected: float  # fraction of steps whose camera m had both detections
+    runner_s: float  # time in encoder + posterior + policy, summed
+    vision_s: float  # time in image detection, summed
+
+
+class TrialSetup(NamedTuple):
+    episode_length: int
+    success_depth: float  # m below the hole top
+    hole_height: float  # z of the hole point for the z sign of m (the hole floor)
+    start: np.ndarray  # start pose (x, y, z[, yaw])
+    yaw_scale: float | None
+
+
+def setup_from_manifest(manifest: dict) -> TrialSetup:
+    env = manifest["env_config"]
+    dims = int(manifest["action_size"])
+    start = np.zeros(dims)
+    start[2] = env["start_height_mm"] * MM
+    return TrialSetup(int(manifest["episode_length"]), env["success_depth_mm"] * MM,
+                      -env["hole_depth_mm"] * MM, start,
+                      env["yaw_motion_scale"] if dims == 4 else None)
+
+
+def check_deployable(manifest: dict) -> None:
+    """Refuse exports whose context needs what a robot cannot measure."""
+    if manifest["variant"] == "OP":
+        raise ValueError("variant OP puts the reward r in its context; r needs the true hole "
+                         "position, which a robot does not have — deploy MP or MR")
+    if manifest["sensor"] != "camera":
+        raise ValueError(f"sensor {manifest['sensor']!r}: only the camera-m pipeline is "
+                         "implemented on robots so far")
+
+
+def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) -> None:
+    """Straight up to the start height, then across to the start pose, in bounded steps."""
+    bound = safe.step_bound
+    for _ in range(max_moves):
+        pose = safe.pose()
+        error = start - pose
+        if np.all(np.abs(error) < 1e-5):
+            return
+        if pose[2] < start[2] - 1e-5:  # lift first: never drag the peg sideways in the hole
+            error[:2] = 0.0
+            if error.shape[0] == 4:
+                error[3] = 0.0
+        safe.command(np.clip(error / bound, -1.0, 1.0))
+    raise RuntimeError(f"could not return to the start pose in {max_moves} moves")
+
+
+def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str,
+              max_steps: int, seed: int = 0,
+              on_step: Callable[[int, dict], None] | None = None) -> TrialResult:
+    """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames)."""
+    import time
+
+    robot = safe.robot
+    adapter = Adapter(policy, mode, seed=seed)
+    runner_s = vision_s = 0.0
+    detected = 0
+    pose = safe.pose()
+    image = robot.grab_image()
+    t0 = time.perf_counter()
+    det = vision.detect(image, pose[2])
+    vision_s += time.perf_counter() - t0
+    in_episode = 0
+    for t in range(max_steps):
+        t0 = time.perf_counter()
+        action = adapter.act(pose)
+        runner_s += time.perf_counter() - t0
+        safe.command(action)
+        nxt = safe.pose()
+        image = robot.grab_image()
+        t0 = time.perf_counter()
+        det_next = vision.detect(image, nxt[2])
+        vision_s += time.perf_counter() - t0
+        terms = camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
+                                    setup.yaw_scale)
+        detected += int(det.valid and det_next.valid)
+        in_episode += 1
+        success = bool(nxt[2] <= -setup.success_depth)
+        ended = success or in_episode >= setup.episode_length
+        t0 = time.perf_counter()
+        adapter.observe(pose, action, nxt, float(terms.sum()), ended)
+        runner_s += time.perf_counter() - t0
+        if on_step is not None:
+            on_step(t, {"pose": nxt, "action": action, "m": float(terms.sum()),
+                        "detection": det_next, "image": image, "success": success})
+        if success:
+            return TrialResult(True, t + 1, adapter.updates, detected / (t + 1), runner_s,
+                               vision_s)
+        pose, det = nxt, det_next
+        if in_episode >= setup.episode_length and t + 1 < max_steps:
+            return_to_start(safe, setup.start)
+            in_episode = 0
+            pose = safe.pose()
+            det = vision.detect(robot.grab_image(), pose[2])
+    return TrialResult(False, max_steps, adapter.updates, detected / max_steps, runner_s,
+                       vision_s)

@@ -1,0 +1,186 @@
+"""Hole and peg features in an eye-in-hand image, with OpenCV (numpy + cv2; no simulator state).
+
+What is found, from colour and shape alone:
+
+* **peg**: the orange silhouette. Its lowest edge is the tip's front edge (the camera sits
+  behind the peg and looks at the tip); the tip centre lies half an edge length beyond that
+  edge's midpoint, since the tip is square. The peg is rigid with the camera, so this pixel
+  barely moves; it is found in every frame all the same.
+* **hole**: the dark opening in the bright plate. Its rim is the dark region's outline where
+  it borders the plate (outline next to the peg is occlusion, not rim). Each rim pixel's
+  normal says which of the square's four edges it lies on; an edge's pixels place the centre
+  half a hole side beyond it. The side comes from two opposite edges when both are visible,
+  else from the peg's edge length (hole side / peg side, scaled by the known tip height).
+  The hole is detected while rim pixels of both edge directions are visible.
+
+Only the *signs* of changes of |hole − peg| per image axis are used downstream, so none of
+this needs a calibrated camera.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+
+class Detection(NamedTuple):
+    peg: np.ndarray  # (2,) pixel of the peg tip centre
+    hole: np.ndarray  # (2,) pixel of the hole's top centre
+    peg_angle: float  # image angle of the peg's front edge, rad
+    hole_angle: float  # image angle of a hole edge, rad (mod 90°)
+    valid: bool  # both found
+    rim: np.ndarray  # (k, 2) rim pixels used (for drawing)
+
+
+class DetectorConfig(NamedTuple):
+    dark_value: int = 70  # V below this is the hole's inside
+    peg_hue: tuple[int, int] = (5, 30)  # OpenCV hue range (0..180) of the orange peg
+    peg_saturation: int = 90
+    occlusion_margin_px: int = 3  # outline this close to the peg is occlusion, not rim
+    min_rim_pixels: int = 6  # per edge direction
+    hole_over_peg: float = 1.1  # hole side / peg side (11 mm / 10 mm for 0.5 mm clearance)
+    nominal_tip_depth: float = 0.13  # camera → tip distance, m (only scales the side guess)
+
+
+def _masks(image: np.ndarray, config: DetectorConfig):
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    peg = ((h >= config.peg_hue[0]) & (h <= config.peg_hue[1])
+           & (s >= config.peg_saturation)).astype(np.uint8)
+    peg = _largest_component(peg)
+    dark = ((v < config.dark_value) & (peg == 0)).astype(np.uint8)
+    return peg, dark
+
+
+def _largest_component(mask: np.ndarray) -> np.ndarray:
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if count <= 1:
+        return np.zeros_like(mask)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return (labels == best).astype(np.uint8)
+
+
+def _inner_component(mask: np.ndarray) -> np.ndarray:
+    """Largest component not touching the image border (what lies beyond the plate is not
+    the hole)."""
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    h, w = mask.shape
+    best, area = 0, 0
+    for i in range(1, count):
+        x, y, bw, bh, a = stats[i]
+        if x > 0 and y > 0 and x + bw < w and y + bh < h and a > area:
+            best, area = i, a
+    return (labels == best).astype(np.uint8) if best else np.zeros_like(mask)
+
+
+def _outline(mask: np.ndarray):
+    """Outline pixels (k, 2) of a mask and their unit normals pointing into it."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    points = np.concatenate([c[:, 0, :] for c in contours]).astype(np.float64)
+    smooth = cv2.GaussianBlur(mask.astype(np.float32), (7, 7), 1.5)
+    gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+    u, v = points[:, 0].astype(int), points[:, 1].astype(int)
+    normals = np.stack([gx[v, u], gy[v, u]], axis=1).astype(np.float64)
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    keep = norm[:, 0] > 1e-6
+    return points[keep], normals[keep] / norm[keep]
+
+
+def _peg_feature(peg: np.ndarray):
+    """Tip-centre pixel, front-edge angle and edge length from the peg silhouette."""
+    points, normals = _outline(peg)
+    if len(points) < 8:
+        return None
+    bottom = normals[:, 1] < -np.cos(np.deg2rad(25))  # normal points up into the peg
+    if bottom.sum() < 3:
+        return None
+    edge = points[bottom]
+    edge = edge[edge[:, 1] >= edge[:, 1].max() - 3]  # the lowest straight run
+    if len(edge) < 3:
+        return None
+    (du, dv), _ = _principal_direction(edge)
+    if du < 0:
+        du, dv = -du, -dv
+    along = edge @ np.array([du, dv])
+    length = along.max() - along.min() + 1.0
+    mid = edge.mean(axis=0)
+    up = np.array([dv, -du])  # perpendicular, pointing up the image (into the peg)
+    return mid + up * length / 2, float(np.arctan2(dv, du)), float(length)
+
+
+def _principal_direction(points):
+    centred = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    return vt[0], points.mean(axis=0)
+
+
+DEFAULT_DETECTOR = DetectorConfig()
+
+
+def detect(image: np.ndarray, tip_height: float = 0.0,
+           config: DetectorConfig = DEFAULT_DETECTOR) -> Detection:
+    """Features in one RGB frame; ``tip_height`` (m, from FK) is the tip's height above the
+    hole's top surface, used only to scale the hole-side guess when one edge is hidden."""
+    peg, dark = _masks(image, config)
+    empty = Detection(np.zeros(2), np.zeros(2), 0.0, 0.0, False, np.zeros((0, 2)))
+    found = _peg_feature(peg)
+    if found is None:
+        return empty
+    peg_px, peg_angle, peg_edge = found
+    points, normals = _outline(_inner_component(dark))
+    if len(points) == 0:
+        return empty._replace(peg=peg_px, peg_angle=peg_angle)
+    near_peg = cv2.dilate(peg, np.ones((2 * config.occlusion_margin_px + 1,) * 2, np.uint8))
+    rim = near_peg[points[:, 1].astype(int), points[:, 0].astype(int)] == 0
+    # Image borders are not rim either.
+    h, w = dark.shape
+    rim &= ((points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1)
+            & (points[:, 1] < h - 2))
+    points, normals = points[rim], normals[rim]
+    if len(points) < 2 * config.min_rim_pixels:
+        return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)
+    # Edge frame of the square: angle of the normals mod 90° (circular mean of 4θ).
+    theta = np.arctan2(normals[:, 1], normals[:, 0])
+    hole_angle = float(np.angle(np.mean(np.exp(4j * theta))) / 4)
+    e1 = np.array([np.cos(hole_angle), np.sin(hole_angle)])
+    e2 = np.array([-e1[1], e1[0]])
+    n1, n2 = normals @ e1, normals @ e2
+    on1 = np.abs(n1) > np.cos(np.deg2rad(30))  # edges whose normal is ±e1
+    on2 = np.abs(n2) > np.cos(np.deg2rad(30))
+    depth = config.nominal_tip_depth
+    side_guess = config.hole_over_peg * peg_edge * depth / (depth + max(tip_height, 0.0))
+    centre = []
+    for on, n, e in ((on1, n1, e1), (on2, n2, e2)):
+        coords = points[on] @ e
+        sides = np.sign(n[on])  # +1: the hole lies towards +e from this edge
+        plus, minus = coords[sides > 0], coords[sides < 0]
+        if len(plus) + len(minus) < config.min_rim_pixels:
+            return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)
+        if len(plus) >= config.min_rim_pixels and len(minus) >= config.min_rim_pixels:
+            centre.append((plus.mean() + minus.mean()) / 2)
+        elif len(plus) >= len(minus):
+            centre.append(plus.mean() + side_guess / 2)
+        else:
+            centre.append(minus.mean() - side_guess / 2)
+    hole_px = centre[0] * e1 + centre[1] * e2
+    return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points)
+
+
+def draw(image: np.ndarray, detection: Detection) -> np.ndarray:
+    """A copy of ``image`` with the rim pixels and the two features drawn."""
+    out = image.copy()
+    for u, v in detection.rim.astype(int):
+        out[v, u] = (0, 255, 0)
+    colour = (255, 0, 255) if detection.valid else (128, 128, 128)
+    cv2.drawMarker(out, tuple(int(x) for x in detection.peg), (0, 0, 255), cv2.MARKER_CROSS, 8)
+    if detection.valid:
+        cv2.drawMarker(out, tuple(int(x) for x in detection.hole), colour,
+                       cv2.MARKER_TILTED_CROSS, 8)
+    return out
