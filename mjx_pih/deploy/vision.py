@@ -90,7 +90,8 @@ def _outline(mask: np.ndarray):
     normals = np.stack([gx[v, u], gy[v, u]], axis=1).astype(np.float64)
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     keep = norm[:, 0] > 1e-6
-    return points[keep], normals[keep] / norm[keep]
+    # Pixel (i, j) covers [i, i + 1) × [j, j + 1): its centre is at +0.5.
+    return points[keep] + 0.5, normals[keep] / norm[keep]
 
 
 def _peg_feature(peg: np.ndarray):
@@ -98,20 +99,21 @@ def _peg_feature(peg: np.ndarray):
     points, normals = _outline(peg)
     if len(points) < 8:
         return None
-    bottom = normals[:, 1] < -np.cos(np.deg2rad(25))  # normal points up into the peg
+    bottom = normals[:, 1] < -np.cos(np.deg2rad(20))  # normal points up into the peg
     if bottom.sum() < 3:
         return None
     edge = points[bottom]
-    edge = edge[edge[:, 1] >= edge[:, 1].max() - 3]  # the lowest straight run
     if len(edge) < 3:
         return None
     (du, dv), _ = _principal_direction(edge)
     if du < 0:
         du, dv = -du, -dv
     along = edge @ np.array([du, dv])
-    length = along.max() - along.min() + 1.0
-    mid = edge.mean(axis=0)
     up = np.array([dv, -du])  # perpendicular, pointing up the image (into the peg)
+    # Outline pixels lie half a pixel inside the silhouette's true edge, at both ends too.
+    length = along.max() - along.min() + 1.0
+    mid = ((along.max() + along.min()) / 2) * np.array([du, dv]) + (edge @ up).mean() * up
+    mid = mid - 0.5 * up
     return mid + up * length / 2, float(np.arctan2(dv, du)), float(length)
 
 
@@ -158,8 +160,8 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     side_guess = config.hole_over_peg * peg_edge * depth / (depth + max(tip_height, 0.0))
     centre = []
     for on, n, e in ((on1, n1, e1), (on2, n2, e2)):
-        coords = points[on] @ e
         sides = np.sign(n[on])  # +1: the hole lies towards +e from this edge
+        coords = points[on] @ e - 0.5 * sides  # the rim is half a pixel outside the dark
         plus, minus = coords[sides > 0], coords[sides < 0]
         if len(plus) + len(minus) < config.min_rim_pixels:
             return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)

@@ -1,0 +1,188 @@
+"""Simulated robot: physics of the classic-MuJoCo backend, OpenCV detection against the true
+projections, image-based m signs against privileged m, and the deploy trial loop / CLI."""
+
+import json
+import os
+import subprocess
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_pih.deploy import vision
+from mjx_pih.deploy.camera_m import camera_motion_terms
+from mjx_pih.deploy.robot import SafeRobot
+from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.session import check_deployable, return_to_start, run_trial, setup_from_manifest
+from mjx_pih.deploy.sim_robot import SimRobot
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.export import export_params, workspace
+from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.pearl.context import context_size
+from mjx_pih.pearl.networks import make_networks
+
+MM = 1e-3
+ENV = EnvConfig()
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return SimRobot(ENV, seed=1)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    pearl = PearlConfig()
+    nets = make_networks(pearl.latent_size, ENV.action_size)
+    params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
+                       context_size(ENV.obs_size, ENV.action_size))
+    out = str(tmp_path_factory.mktemp("export") / "mp")
+    export_params(params, pearl, ENV, out)
+    return out
+
+
+def _place(robot, tip):
+    import mujoco
+
+    robot.data.qpos[:3] = tip
+    robot.data.ctrl[:3] = tip
+    mujoco.mj_forward(robot.model, robot.data)
+
+
+def test_free_move_and_plate_stop(robot):
+    robot.reset(np.array([3 * MM, 0.0, 0.0]))
+    start = robot.read_pose()
+    np.testing.assert_allclose(start, [0, 0, ENV.start_height_mm * MM], atol=1e-9)
+    robot.move(np.array([1e-3, -1e-3, -2e-3]))
+    np.testing.assert_allclose(robot.read_pose(), start + [1e-3, -1e-3, -2e-3], atol=1e-4)
+    for _ in range(8):  # press down, 3 mm off the hole: the plate stops the peg
+        robot.move(np.array([0.0, 0.0, -2e-3]))
+    assert abs(robot.read_pose()[2]) < 0.3 * MM
+    assert robot.read_wrench()[2] > 2.0  # the plate pushes back (kp · 2 mm = 4 N)
+    robot.move(np.array([2e-3, 1e-3, 0.0]))  # over the hole now: it drops in
+    for _ in range(4):
+        robot.move(np.array([0.0, 0.0, -2e-3]))
+    assert robot.success()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_detector_matches_projections(seed):
+    robot = SimRobot(ENV, seed=10 + seed)
+    rng = np.random.default_rng(seed)
+    peg_err, hole_err, valid = [], [], 0
+    for _ in range(8):
+        task = np.array([*rng.uniform(-7, 7, 2) * MM, 0.0])
+        robot.reset(task)  # a new focal length and mounting every time
+        tip = np.array([*rng.uniform(-3, 3, 2) * MM, rng.choice([1.0, 5.0, 10.0]) * MM])
+        _place(robot, tip)
+        det = vision.detect(robot.grab_image(), tip[2])
+        peg_err.append(np.linalg.norm(det.peg - robot.true_projection(robot.tip_world())))
+        if det.valid:
+            valid += 1
+            hole_err.append(np.linalg.norm(
+                det.hole - robot.true_projection(robot.hole_top_world())))
+    assert max(peg_err) < 4.0, peg_err
+    assert valid >= 3
+    assert max(hole_err) < 4.0, hole_err
+
+
+def test_hidden_hole_is_not_detected(robot):
+    robot.reset(np.array([0.5 * MM, 0.3 * MM, 0.0]))
+    _place(robot, np.array([0.0, 0.0, 1 * MM]))  # right above it: the peg hides the hole
+    det = vision.detect(robot.grab_image(), 1 * MM)
+    assert not det.valid
+
+
+def test_bad_image_is_an_error():
+    with pytest.raises(ValueError, match="uint8"):
+        vision.detect(np.zeros((10, 10, 3), np.float32))
+
+
+def test_image_m_signs_agree_with_privileged(robot):
+    rng = np.random.default_rng(5)
+    agree = covered = 0
+    for _ in range(6):
+        robot.reset(np.array([*rng.uniform(-4, 4, 2) * MM, 0.0]))
+        pose = robot.read_pose()
+        det = vision.detect(robot.grab_image(), pose[2])
+        for _ in range(20):
+            delta = rng.uniform(-2, 2, 3) * MM
+            delta[2] = -2 * MM if pose[2] > 0.5 * MM else rng.choice([-2, 2]) * MM
+            robot.move(delta)
+            nxt = robot.read_pose()
+            det2 = vision.detect(robot.grab_image(), nxt[2])
+            cam = camera_motion_terms(det, det2, pose, nxt, -ENV.hole_depth_mm * MM)
+            priv = robot.privileged_axes(pose, nxt)
+            for ax in range(2):
+                if abs(nxt[ax] - pose[ax]) > 0.5 * MM and cam[ax] != 0:
+                    covered += 1
+                    agree += np.sign(cam[ax]) == np.sign(priv[ax])
+            if robot.success():
+                break
+            pose, det = nxt, det2
+    assert covered >= 40
+    assert agree / covered >= 0.95, (agree, covered)
+
+
+def test_camera_m_hand_computed():
+    d = vision.Detection
+    before = d(np.array([100.0, 100.0]), np.array([130.0, 80.0]), 0.0, 0.0, True, np.zeros((0, 2)))
+    after = d(np.array([100.0, 100.0]), np.array([120.0, 90.0]), 0.0, 0.0, True, np.zeros((0, 2)))
+    terms = camera_motion_terms(before, after, [0, 0, 5e-3], [1e-3, -2e-3, 3e-3], -10e-3)
+    np.testing.assert_allclose(terms, [1e-3, 2e-3, 2e-3])  # both pixel gaps shrank; z down
+    hidden = after._replace(valid=False)
+    terms = camera_motion_terms(before, hidden, [0, 0, 5e-3], [1e-3, -2e-3, 7e-3], -10e-3)
+    np.testing.assert_allclose(terms, [0.0, 0.0, -2e-3])
+
+
+def test_return_to_start_lifts_before_moving_across(robot):
+    low, high = workspace(ENV)
+    safe = SafeRobot(robot, [2 * MM] * 3, low, high)
+    robot.reset(np.array([0.0, 0.0, 0.0]))
+    for _ in range(8):
+        robot.move(np.array([0.0, 0.0, -2e-3]))
+    assert robot.success()
+    start = np.array([0.0, 0.0, ENV.start_height_mm * MM])
+    return_to_start(safe, start)
+    np.testing.assert_allclose(robot.read_pose(), start, atol=2e-5)
+
+
+def test_deploy_refuses_unmeasurable_context(exported):
+    manifest = PearlPolicy.load(exported).manifest
+    with pytest.raises(ValueError, match="reward"):
+        check_deployable({**manifest, "variant": "OP"})
+    with pytest.raises(ValueError, match="force"):
+        check_deployable({**manifest, "sensor": "force"})
+
+
+def test_trial_counts_steps_and_updates(exported, robot):
+    policy = PearlPolicy.load(exported)
+    manifest = policy.manifest
+    safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
+                     manifest["workspace_high"])
+    setup = setup_from_manifest(manifest)._replace(episode_length=5)
+    robot.reset(np.array([3 * MM, -2 * MM, 0.0]))
+    seen = []
+    result = run_trial(policy, safe, setup, "trajectory", 12,
+                       on_step=lambda t, info: seen.append(t))
+    assert seen == list(range(result.steps))
+    if not result.success:  # trajectories end at steps 5 and 10: two posterior updates
+        assert result.steps == 12 and result.posterior_updates == 2
+
+
+def test_deploy_cli_runs_without_jax(exported, tmp_path):
+    out = tmp_path / "deploy.json"
+    code = ("import sys; from mjx_pih.deploy.cli import main\n"
+            f"rc = main([{exported!r}, '--episodes', '2', '--steps', '6', '--quiet', "
+            f"'--out', {str(out)!r}])\n"
+            "print('JAXFREE', not any(m == 'jax' or m.startswith(('jax.', 'flax', 'optax')) "
+            "for m in sys.modules), rc)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert "JAXFREE True 0" in proc.stdout, proc.stdout + proc.stderr
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and len(summary["per_episode"]) == 2
+    assert 0.0 <= summary["success_rate"] <= 1.0
