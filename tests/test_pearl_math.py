@@ -123,7 +123,7 @@ def _norm(tree):
 
 
 def test_encoder_gradient_only_from_critic_and_kl(setup):
-    _nets, params, (posterior, critic_loss, actor_loss, alpha_loss), t, context = setup
+    _nets, params, (posterior, critic_loss, actor_loss, alpha_loss, _), t, context = setup
     key = jax.random.PRNGKey(1)
 
     def critic(enc):
@@ -148,6 +148,32 @@ def test_encoder_gradient_only_from_critic_and_kl(setup):
     g = jax.grad(lambda p: actor_loss(p, params["q"], jnp.zeros(()), t.obs, z, key)[0])(
         params["policy"])
     assert _norm(g) > 1e-6
+
+
+def test_v_network_form_routes_gradients():
+    """oyster's form: the Q target comes from the target V; V's loss trains V only."""
+    nets = make_networks(latent_size=2, action_size=3)
+    params = nets.init(jax.random.PRNGKey(0), 3, 3, 10, value=True)
+    posterior, critic_loss, _, _, value_loss = make_losses(
+        nets, gamma=0.99, kl_weight=0.1, target_entropy=-3.0, sac_form="v_network")
+    t = _transitions()
+    context = context_features("MP", t, 1.0, 1.0)
+    key = jax.random.PRNGKey(3)
+    shifted = jax.tree.map(lambda x: x + 0.1, params["v"])
+    loss = lambda tv: critic_loss({"encoder": params["encoder"], "q": params["q"]}, tv,
+                                  params["policy"], jnp.zeros(()), context, t, key)[0]
+    assert float(loss(shifted)) != float(loss(params["v"]))  # the target V is used
+    z = sample(key, posterior(params["encoder"], context))
+    g_v = jax.grad(lambda v: value_loss(v, params["q"], params["policy"], jnp.zeros(()),
+                                        t.obs, z, key)[0])(params["v"])
+    assert _norm(g_v) > 1e-6
+
+    def through_encoder(enc):
+        z = sample(key, posterior(enc, context))
+        return value_loss(params["v"], params["q"], params["policy"], jnp.zeros(()), t.obs,
+                          z, key)[0]
+
+    assert _norm(jax.grad(through_encoder)(params["encoder"])) == 0.0
 
 
 def test_kl_term_pulls_encoder(setup):

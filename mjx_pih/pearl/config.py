@@ -2,8 +2,10 @@
 
 Choices not fixed by the paper or SPEC.md (oyster's defaults where it has one):
 
-* SAC form: twin Q + target networks + learned temperature (modern SAC), no V network.
-  (Measuring it against oyster's V-network form is still owed; see the issue notes.)
+* SAC form (``sac_form``): "target_q" — twin Q + target Q networks + learned temperature
+  (modern SAC) — or "v_network" — oyster's twin Q + V + target V, here with the same learned
+  temperature so the two differ only in the value network. ``benchmarks/sac_form.py``
+  measures both; the default is the one it chose.
 * Scales: observations and the context signal are divided by the action bound (2 mm), so a
   full step is 1; rewards are multiplied by ``reward_scale`` per metre (r ∈ [-2, 0] at 100).
 * Every iteration each training task collects ``prior_episodes`` episodes per env with
@@ -18,6 +20,7 @@ import dataclasses
 from mjx_pih.pearl.context import VARIANTS
 
 MOTION_SOURCES = ("privileged", "camera")
+SAC_FORMS = ("target_q", "v_network")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,6 +34,8 @@ class PearlConfig:
     use_context: bool = True
     """False: z is fixed at 0 and the encoder is not trained — SAC from scratch (one task) or
     a no-context baseline (many tasks). See ``sac_from_scratch``."""
+    sac_form: str = "target_q"
+    """'target_q' (twin Q + target Q) or 'v_network' (twin Q + V + target V, oyster's)."""
     latent_size: int = 2
     """Size of z: 2 for position uncertainty, 5 with orientation uncertainty."""
     hidden: tuple[int, ...] = (200, 200, 200)
@@ -74,6 +79,8 @@ class PearlConfig:
         if self.motion_source not in MOTION_SOURCES:
             raise ValueError(f"motion_source must be one of {MOTION_SOURCES}, got "
                              f"{self.motion_source!r}")
+        if self.sac_form not in SAC_FORMS:
+            raise ValueError(f"sac_form must be one of {SAC_FORMS}, got {self.sac_form!r}")
         for name in ("latent_size", "num_train_tasks", "envs_per_task", "grad_steps",
                      "meta_batch", "batch_size", "context_batch", "replay_capacity",
                      "iterations"):

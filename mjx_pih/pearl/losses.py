@@ -1,7 +1,7 @@
 """PEARL + SAC losses (pure functions, params first, returning a scalar and metrics).
 
-SAC form: twin Q with target networks and a learned temperature α (Haarnoja et al. 2018b),
-rather than oyster's separate V network. The encoder is trained by the critic loss plus the
+SAC forms: twin Q with target Q networks and a learned temperature α (Haarnoja et al. 2018b),
+or oyster's twin Q + V with a target V (same learned α). The encoder is trained by the critic loss plus the
 KL term only (PEARL §4.2, oyster ``_take_step``); the actor and temperature losses see
 ``stop_gradient(z)``.
 """
@@ -16,10 +16,12 @@ from mjx_pih.pearl.posterior import Gaussian, kl_to_prior, product_of_gaussians,
 
 
 def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
-                target_entropy: float, use_context: bool = True):
+                target_entropy: float, use_context: bool = True, sac_form: str = "target_q"):
     """Loss functions of one PEARL gradient step over a meta-batch of tasks.
 
-    With ``use_context=False`` the posterior is a point mass at z = 0 (plain SAC)."""
+    With ``use_context=False`` the posterior is a point mass at z = 0 (plain SAC). With
+    ``sac_form="v_network"`` the critic's target is r + γ V̄(o′, z) and ``value_loss`` trains V.
+    Returns (posterior, critic_loss, actor_loss, alpha_loss, value_loss)."""
 
     def posterior(encoder_params, context: jax.Array) -> Gaussian:
         """(tasks, n, feat) context → per-task posterior (tasks, latent)."""
@@ -29,7 +31,7 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         mean, var = networks.encoder.apply(encoder_params, context)
         return product_of_gaussians(mean, var)
 
-    def critic_loss(encoder_and_q, target_q, policy_params, log_alpha, context, batch, key):
+    def critic_loss(encoder_and_q, target, policy_params, log_alpha, context, batch, key):
         """Soft Bellman error of Q₁, Q₂ (grads into Q and encoder) + kl_weight · Σ KL.
 
         Args:
@@ -44,11 +46,13 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         z_batch = jnp.repeat(z[:, None], n, axis=1)
         q = networks.q.apply(encoder_and_q["q"], batch.obs, batch.action, z_batch)
         z_next = jax.lax.stop_gradient(z_batch)
-        mean, log_std = networks.policy.apply(policy_params, batch.next_obs, z_next)
-        next_action, next_log_prob = sample_action(k_next, mean, log_std)
-        next_q = networks.q.apply(target_q, batch.next_obs, next_action, z_next)
-        alpha = jnp.exp(log_alpha)
-        soft_next = jnp.min(next_q, axis=-1) - alpha * next_log_prob
+        if sac_form == "v_network":  # target: the target V network
+            soft_next = networks.v.apply(target, batch.next_obs, z_next)
+        else:  # target: the target twin Q networks, with the policy's next action
+            mean, log_std = networks.policy.apply(policy_params, batch.next_obs, z_next)
+            next_action, next_log_prob = sample_action(k_next, mean, log_std)
+            next_q = networks.q.apply(target, batch.next_obs, next_action, z_next)
+            soft_next = jnp.min(next_q, axis=-1) - jnp.exp(log_alpha) * next_log_prob
         target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.done) * soft_next)
         bellman = jnp.mean(jnp.sum((q - target[..., None]) ** 2, axis=-1)) * 0.5
         kl = jnp.sum(kl_to_prior(post)) if use_context else jnp.zeros(())
@@ -73,4 +77,16 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         """Temperature loss −log α · (log π + target entropy) (SAC, Eq. 18)."""
         return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
 
-    return posterior, critic_loss, actor_loss, alpha_loss
+    def value_loss(v_params, q_params, policy_params, log_alpha, obs, z, key):
+        """½ E[(V(o, z) − (min Q(o, ã, z) − α log π(ã)))²], ã ~ π; z, Q, π held fixed."""
+        z = jax.lax.stop_gradient(z)
+        z_batch = jnp.repeat(z[:, None], obs.shape[1], axis=1)
+        mean, log_std = networks.policy.apply(policy_params, obs, z_batch)
+        action, log_prob = sample_action(key, mean, log_std)
+        q = jnp.min(networks.q.apply(q_params, obs, action, z_batch), axis=-1)
+        target = jax.lax.stop_gradient(q - jnp.exp(log_alpha) * log_prob)
+        v = networks.v.apply(v_params, obs, z_batch)
+        loss = 0.5 * jnp.mean((v - target) ** 2)
+        return loss, {"value_loss": loss}
+
+    return posterior, critic_loss, actor_loss, alpha_loss, value_loss

@@ -66,6 +66,16 @@ class TwinQ(nn.Module):
         return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(2)], axis=-1)
 
 
+class Value(nn.Module):
+    """V(o, z) (oyster's SAC form)."""
+
+    hidden: Sequence[int] = (200, 200, 200)
+
+    @nn.compact
+    def __call__(self, obs, z):
+        return MLP(self.hidden, 1)(jnp.concatenate([obs, z], axis=-1))[..., 0]
+
+
 def sample_action(key, mean, log_std):
     """Reparameterised tanh-Gaussian action and its log-probability."""
     std = jnp.exp(log_std)
@@ -82,20 +92,27 @@ class PearlNetworks:
     encoder: ContextEncoder
     policy: Policy
     q: TwinQ
+    v: Value
 
-    def init(self, key, obs_size: int, action_size: int, context_size: int) -> dict[str, Any]:
-        k_e, k_p, k_q = jax.random.split(key, 3)
+    def init(self, key, obs_size: int, action_size: int, context_size: int,
+             value: bool = False) -> dict[str, Any]:
+        """Params of encoder, policy, twin Q (and V with ``value``)."""
+        k_e, k_p, k_q, k_v = jax.random.split(key, 4)
         latent = self.encoder.latent_size
         obs, act = jnp.zeros((1, obs_size)), jnp.zeros((1, action_size))
         z = jnp.zeros((1, latent))
-        return {
+        params = {
             "encoder": self.encoder.init(k_e, jnp.zeros((1, context_size))),
             "policy": self.policy.init(k_p, obs, z),
             "q": self.q.init(k_q, obs, act, z),
         }
+        if value:
+            params["v"] = self.v.init(k_v, obs, z)
+        return params
 
 
 def make_networks(latent_size: int, action_size: int,
                   hidden: Sequence[int] = (200, 200, 200)) -> PearlNetworks:
     return PearlNetworks(ContextEncoder(latent_size, tuple(hidden)),
-                         Policy(action_size, tuple(hidden)), TwinQ(tuple(hidden)))
+                         Policy(action_size, tuple(hidden)), TwinQ(tuple(hidden)),
+                         Value(tuple(hidden)))

@@ -25,12 +25,14 @@ from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transiti
 
 
 class TrainingState(NamedTuple):
-    params: dict[str, Any]  # encoder, policy, q
-    target_q: Any
+    params: dict[str, Any]  # encoder, policy, q (and v in the V-network form)
+    target_q: Any  # target twin Q ({} in the V-network form)
+    target_v: Any  # target V ({} in the target-Q form)
     log_alpha: jax.Array
     opt_critic: Any  # over {"encoder", "q"}
     opt_policy: Any
     opt_alpha: Any
+    opt_value: Any  # over params["v"] ({} in the target-Q form)
     rl_buffer: buffers.TaskBuffers
     encoder_buffer: buffers.TaskBuffers
     key: jax.Array
@@ -81,9 +83,10 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     motion_key = MOTION_KEYS[config.motion_source]
     networks = make_networks(config.latent_size, action_size, config.hidden)
     feat = context_size(obs_size, action_size)
-    posterior_fn, critic_loss, actor_loss, alpha_loss = make_losses(
+    value_form = config.sac_form == "v_network"
+    posterior_fn, critic_loss, actor_loss, alpha_loss, value_loss = make_losses(
         networks, config.gamma, config.kl_weight, target_entropy=-float(action_size),
-        use_context=config.use_context)
+        use_context=config.use_context, sac_form=config.sac_form)
     optimizer = optax.adam(config.learning_rate)
     envs = num_tasks * config.envs_per_task
     env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
@@ -122,22 +125,24 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
 
     def init(key: jax.Array) -> TrainingState:
         k_net, k_next = jax.random.split(key)
-        params = networks.init(k_net, obs_size, action_size, feat)
+        params = networks.init(k_net, obs_size, action_size, feat, value=value_form)
         example = Transition(jnp.zeros(obs_size), jnp.zeros(action_size), jnp.zeros(()),
                              jnp.zeros(()), jnp.zeros(obs_size), jnp.zeros(()))
         critic_params = {"encoder": params["encoder"], "q": params["q"]}
         log_alpha = jnp.zeros(())
+        v_params = params.get("v", {})
         return TrainingState(
-            params=params, target_q=params["q"], log_alpha=log_alpha,
+            params=params, target_q={} if value_form else params["q"], target_v=v_params,
+            log_alpha=log_alpha,
             opt_critic=optimizer.init(critic_params), opt_policy=optimizer.init(params["policy"]),
-            opt_alpha=optimizer.init(log_alpha),
+            opt_alpha=optimizer.init(log_alpha), opt_value=optimizer.init(v_params),
             rl_buffer=buffers.init(example, num_tasks, config.replay_capacity),
             encoder_buffer=buffers.init(example, num_tasks,
                                         config.envs_per_task * prior_steps),
             key=k_next, env_steps=jnp.zeros((), jnp.int32), grad_steps=jnp.zeros((), jnp.int32))
 
     def sgd_step(state: TrainingState, key):
-        k_tasks, k_ctx, k_rl, k_critic, k_actor = jax.random.split(key, 5)
+        k_tasks, k_ctx, k_rl, k_critic, k_actor, k_value = jax.random.split(key, 6)
         task_ids = jax.random.choice(k_tasks, num_tasks, (config.meta_batch,), replace=False)
         ctx = features(buffers.sample(state.encoder_buffer, k_ctx, task_ids,
                                       config.context_batch))
@@ -146,9 +151,9 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
                              reward=reward_signal(config.variant, raw) * scales["reward"])
         params = state.params
         critic_params = {"encoder": params["encoder"], "q": params["q"]}
+        target = state.target_v if value_form else state.target_q
         (_, c_metrics), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(
-            critic_params, state.target_q, params["policy"], state.log_alpha, ctx, batch,
-            k_critic)
+            critic_params, target, params["policy"], state.log_alpha, ctx, batch, k_critic)
         c_updates, opt_critic = optimizer.update(c_grad, state.opt_critic)
         critic_params = optax.apply_updates(critic_params, c_updates)
         (_, a_metrics), a_grad = jax.value_and_grad(actor_loss, has_aux=True)(
@@ -159,13 +164,25 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         t_grad = jax.grad(alpha_loss)(state.log_alpha, a_metrics["log_prob"])
         t_updates, opt_alpha = optimizer.update(t_grad, state.opt_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, t_updates)
-        target_q = optax.incremental_update(critic_params["q"], state.target_q, config.tau)
+        new_params = {"encoder": critic_params["encoder"], "policy": policy,
+                      "q": critic_params["q"]}
+        v_metrics = {}
+        if value_form:  # oyster: V regresses on min Q − α log π; target V tracks V
+            (_, v_metrics), v_grad = jax.value_and_grad(value_loss, has_aux=True)(
+                params["v"], critic_params["q"], params["policy"], state.log_alpha,
+                batch.obs, c_metrics["z"], k_value)
+            v_updates, opt_value = optimizer.update(v_grad, state.opt_value)
+            new_params["v"] = optax.apply_updates(params["v"], v_updates)
+            target_q = state.target_q
+            target_v = optax.incremental_update(new_params["v"], state.target_v, config.tau)
+        else:
+            opt_value, target_v = state.opt_value, state.target_v
+            target_q = optax.incremental_update(critic_params["q"], state.target_q, config.tau)
         new = state._replace(
-            params={"encoder": critic_params["encoder"], "policy": policy,
-                    "q": critic_params["q"]},
-            target_q=target_q, log_alpha=log_alpha, opt_critic=opt_critic,
-            opt_policy=opt_policy, opt_alpha=opt_alpha, grad_steps=state.grad_steps + 1)
-        metrics = {k: v for k, v in {**c_metrics, **a_metrics}.items()
+            params=new_params, target_q=target_q, target_v=target_v, log_alpha=log_alpha,
+            opt_critic=opt_critic, opt_policy=opt_policy, opt_alpha=opt_alpha,
+            opt_value=opt_value, grad_steps=state.grad_steps + 1)
+        metrics = {k: v for k, v in {**c_metrics, **a_metrics, **v_metrics}.items()
                    if k not in ("z", "log_prob")}
         metrics["alpha"] = jnp.exp(log_alpha)
         return new, metrics
