@@ -5,7 +5,9 @@
   resampled;
 * single-transition: the posterior is recomputed (and z resampled) after every step.
 
-Actions are the policy's mean (deterministic). Every trial's first success step is returned,
+Actions are the policy's mean (deterministic) by default, or sampled from it
+(``deterministic=False``: a policy that presses on one spot of the plate with a fixed z
+repeats that action forever when deterministic; sampling lets it keep probing). Every trial's first success step is returned,
 so success rate against cumulative adaptation steps is ``mean(first_success <= k)``.
 """
 
@@ -17,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_pih.pearl.context import context_features
+from mjx_pih.pearl.networks import sample_action
 from mjx_pih.pearl.posterior import prior, product_of_gaussians, sample
 from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
 
@@ -30,7 +33,7 @@ class AdaptationResult(NamedTuple):
 
 
 def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
-          trials_per_task: int = 1) -> AdaptationResult:
+          trials_per_task: int = 1, deterministic: bool = True) -> AdaptationResult:
     """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task."""
     if mode not in MODES:
         raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
@@ -51,8 +54,10 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     def body(carry, inputs):
         state, (f_mean, f_var), mask, z, first_success, updates, returns = carry
         t, k = inputs
-        mean, _ = trainer.networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
-        action = jnp.tanh(mean)
+        k_z, k_a = jax.random.split(k)
+        mean, log_std = trainer.networks.policy.apply(params["policy"],
+                                                      state.obs * scales["obs"], z)
+        action = jnp.tanh(mean) if deterministic else sample_action(k_a, mean, log_std)[0]
         nxt = jax.vmap(env.step)(state, action)
         step = transition(state, action, nxt, motion_key)
         new_mean, new_var = trainer.networks.encoder.apply(
@@ -62,7 +67,8 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         mask = mask.at[:, t].set(1.0)
         update = jnp.ones((n,), bool) if mode == "single" else nxt.done > 0
         update = update & config.use_context
-        z = jnp.where(update[:, None], sample(k, product_of_gaussians(f_mean, f_var, mask)), z)
+        z = jnp.where(update[:, None], sample(k_z, product_of_gaussians(f_mean, f_var, mask)),
+                      z)
         solved = (nxt.info["success"] > 0) & (first_success > steps)
         first_success = jnp.where(solved, t + 1, first_success)
         carry = (auto_reset(first, nxt), (f_mean, f_var), mask, z, first_success,
