@@ -150,6 +150,9 @@ def main(argv=None) -> int:
     parser.add_argument("--ood-tasks", type=int, default=16)
     parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
     parser.add_argument("--sac-iterations", type=int, default=30)
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="PearlConfig overrides, e.g. kl_weight=0.01")
+    parser.add_argument("--tag", default="", help="suffix of the output files (split runs)")
     parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out-dir", default="benchmarks/results/compare")
@@ -163,8 +166,17 @@ def main(argv=None) -> int:
         for path in files:
             with open(path) as f:
                 parts.append(json.load(f))
-        merged = {**parts[0], "settings": {k: v for p in parts for k, v in p["settings"].items()},
-                  "merged_from": files}
+        settings = {}
+        for part in parts:  # one file per setting, or per variant of a setting
+            for name, setting in part["settings"].items():
+                into = settings.setdefault(name, {**setting, "curves": {}, "timing_s": {}})
+                into["curves"].update(setting["curves"])
+                into["timing_s"].update(setting["timing_s"])
+                if "sac" in setting:
+                    into["sac"] = setting["sac"]
+        merged = {**parts[0], "settings": settings, "merged_from": files,
+                  "wall_clock_s_parts": [p.get("wall_clock_s") for p in parts],
+                  "devices": sorted({p.get("device") for p in parts})}
         merged["claims"] = claims(merged)
         print_claims(merged["claims"])
         write_result(os.path.join(args.out_dir, "compare_merged.json"), merged)
@@ -182,7 +194,13 @@ def main(argv=None) -> int:
         overrides["iterations"] = args.iterations
     if args.grad_steps is not None:
         overrides["grad_steps"] = args.grad_steps
-    base = preset(args.preset, **overrides)
+    from benchmarks.train_pearl import parse_overrides
+
+    try:
+        overrides.update(parse_overrides(args.set))
+        base = preset(args.preset, **overrides)
+    except ValueError as err:
+        parser.error(str(err))
     train_tasks = tasks_lib.training_tasks(env_config, base.num_train_tasks, base.seed)
     task_sets = {"training": train_tasks,
                  "test": tasks_lib.test_tasks(env_config, args.test_tasks, base.seed),
@@ -217,11 +235,11 @@ def main(argv=None) -> int:
     from eval import plots
 
     plots.success_figure(setting["curves"],
-                         os.path.join(args.out_dir, f"success_{args.setting}.png"))
+                         os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"))
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
-                             os.path.join(args.out_dir, f"tasks_{args.setting}.png"),
+                             os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)
-    write_result(os.path.join(args.out_dir, f"compare_{args.setting}.json"), result)
+    write_result(os.path.join(args.out_dir, f"compare_{args.setting}{args.tag}.json"), result)
     log(f"wall clock {result['wall_clock_s']:.0f} s on {result['device']}")
     return 0
 

@@ -58,12 +58,8 @@ def main(argv=None) -> int:
         overrides["iterations"] = args.iterations
     if args.grad_steps is not None:
         overrides["grad_steps"] = args.grad_steps
-    for item in args.set:
-        field, sep, value = item.partition("=")
-        if not sep:
-            parser.error(f"--set takes FIELD=VALUE, got {item!r}")
-        overrides[field] = _parse_value(value)
     try:
+        overrides.update(parse_overrides(args.set))
         config = preset(args.preset, **overrides)
     except ValueError as err:
         parser.error(str(err))
@@ -190,6 +186,17 @@ def main(argv=None) -> int:
                                  "commit": args.commit})
         print(f"exported {args.seeds} seeds to {args.export_dir}")
     return 0
+
+
+def parse_overrides(items) -> dict:
+    """["kl_weight=0.01", ...] → {"kl_weight": 0.01, ...}; ValueError on a malformed item."""
+    overrides = {}
+    for item in items:
+        field, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set takes FIELD=VALUE, got {item!r}")
+        overrides[field] = _parse_value(value)
+    return overrides
 
 
 def _parse_value(text: str):
