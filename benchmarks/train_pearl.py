@@ -2,8 +2,8 @@
 
 Trains ``--seeds`` seeds of one variant with ``vmap`` over seeds (one compile), then measures
 the success rate within ``--adapt-steps`` single-transition adaptation steps (``--trials``
-trials per task) on the training and the in-distribution test tasks, per seed. Records
-wall-clock (compile included), env steps, gradient steps and their rates, and the device.
+trials per task, actions sampled from the policy; also with its mean) on the training and
+the in-distribution test tasks, per seed. Records wall-clock (compile included), env steps, gradient steps and their rates, and the device.
 
   python -m benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
       --out benchmarks/results/train_pearl_mp.json
@@ -75,15 +75,15 @@ def main(argv=None) -> int:
     init = jax.jit(jax.vmap(trainer.init))
     iteration = jax.jit(jax.vmap(trainer.iteration))
 
-    def success(params, tasks, key, deterministic=True):
+    def success(params, tasks, key, deterministic=False):
         result = adapt(trainer, params, tasks, key, args.adapt_steps, "single", args.trials,
                        deterministic)
         per_task = (result.first_success <= args.adapt_steps).reshape(tasks.shape[0], -1)
         return jnp.mean(per_task, axis=1)  # (tasks,)
 
     evaluate = jax.jit(jax.vmap(success, in_axes=(0, None, 0)))
-    evaluate_sampled = jax.jit(jax.vmap(lambda p, t, k: success(p, t, k, False),
-                                        in_axes=(0, None, 0)))
+    evaluate_mean = jax.jit(jax.vmap(lambda p, t, k: success(p, t, k, True),
+                                     in_axes=(0, None, 0)))
     device = jax.devices()[0]
     print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
           f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
@@ -105,15 +105,15 @@ def main(argv=None) -> int:
             k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
             tr = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k)).mean(1)
             te = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k)).mean(1)
-            tr_s = np.asarray(evaluate_sampled(state.params, jnp.asarray(train_tasks), k)).mean(1)
+            tr_d = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k)).mean(1)
             eval_during_s += time.perf_counter() - t_eval
             history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
                             "train_seconds": time.perf_counter() - t_train - eval_during_s,
                             "train_success": tr.tolist(), "test_success": te.tolist(),
-                            "train_success_sampled_actions": tr_s.tolist()})
+                            "train_success_mean_actions": tr_d.tolist()})
             print(f"  eval @ {done}: train {np.round(tr, 3).tolist()} test "
-                  f"{np.round(te, 3).tolist()} (sampled actions: train "
-                  f"{np.round(tr_s, 3).tolist()})", flush=True)
+                  f"{np.round(te, 3).tolist()} (mean actions: train "
+                  f"{np.round(tr_d, 3).tolist()})", flush=True)
             # A partial record, so a run killed later still leaves what it measured.
             write_result(args.out, {**header, "complete": False, "variant": args.variant,
                                     "pearl_config": dataclasses.asdict(config),
@@ -136,8 +136,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     train_success = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k))
     test_success = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k))
-    train_sampled = np.asarray(evaluate_sampled(state.params, jnp.asarray(train_tasks), k))
-    test_sampled = np.asarray(evaluate_sampled(state.params, jnp.asarray(test_tasks), k))
+    train_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k))
+    test_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(test_tasks), k))
     eval_s = time.perf_counter() - t0
     wall_s = time.perf_counter() - t_start
     env_steps = int(state.env_steps[0]) * args.seeds
@@ -163,17 +163,18 @@ def main(argv=None) -> int:
         "grad_steps_per_s": grad_steps / train_s,
         "train_success_per_seed": train_success.mean(1).tolist(),
         "test_success_per_seed": test_success.mean(1).tolist(),
-        "train_success_per_seed_sampled_actions": train_sampled.mean(1).tolist(),
-        "test_success_per_seed_sampled_actions": test_sampled.mean(1).tolist(),
+        "actions": "sampled from the policy (the *_mean_actions fields: its mean)",
+        "train_success_per_seed_mean_actions": train_mean.mean(1).tolist(),
+        "test_success_per_seed_mean_actions": test_mean.mean(1).tolist(),
         "train_success_per_task": train_success.tolist(),
         "test_success_per_task": test_success.tolist(),
         "history": history,
     }
     print(f"success within {args.adapt_steps} steps, per seed: train "
           f"{np.round(train_success.mean(1), 3).tolist()} test "
-          f"{np.round(test_success.mean(1), 3).tolist()} (sampled actions: train "
-          f"{np.round(train_sampled.mean(1), 3).tolist()} test "
-          f"{np.round(test_sampled.mean(1), 3).tolist()}); wall {wall_s:.0f} s "
+          f"{np.round(test_success.mean(1), 3).tolist()} (mean actions: train "
+          f"{np.round(train_mean.mean(1), 3).tolist()} test "
+          f"{np.round(test_mean.mean(1), 3).tolist()}); wall {wall_s:.0f} s "
           f"(compile {compile_s:.0f} s), {env_steps / train_s:,.0f} env steps/s, "
           f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
     write_result(args.out, result)
@@ -183,7 +184,8 @@ def main(argv=None) -> int:
             export_params(params, config, env.config, os.path.join(args.export_dir, f"seed{i}"),
                           extra={"train_success": float(train_success[i].mean()),
                                  "test_success": float(test_success[i].mean()),
-                                 "commit": args.commit})
+                                 "commit": args.commit},
+                          train_tasks=train_tasks)
         print(f"exported {args.seeds} seeds to {args.export_dir}")
     return 0
 

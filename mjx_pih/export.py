@@ -39,8 +39,12 @@ def workspace(env_config: EnvConfig) -> tuple[list[float], list[float]]:
 
 
 def export_params(params, pearl: PearlConfig, env_config: EnvConfig, out_dir: str,
-                  sensor: str = "camera", extra: dict | None = None) -> dict:
-    """Write encoder + policy params and the manifest into ``out_dir``; returns the manifest."""
+                  sensor: str = "camera", extra: dict | None = None,
+                  train_tasks=None) -> dict:
+    """Write encoder + policy params and the manifest into ``out_dir``; returns the manifest.
+
+    ``train_tasks`` (tasks, 3), if given, goes into the manifest (metres, radians) so a
+    deployment can be scored on the very holes the agent was trained on."""
     if sensor not in SENSORS:
         raise ValueError(f"sensor must be one of {SENSORS}, got {sensor!r}")
     unit = env_config.max_step_mm * MM
@@ -55,6 +59,8 @@ def export_params(params, pearl: PearlConfig, env_config: EnvConfig, out_dir: st
         "step_bound": step_bound, "workspace_low": low, "workspace_high": high,
         "episode_length": env_config.episode_length,
         "pearl_config": dataclasses.asdict(pearl), "env_config": dataclasses.asdict(env_config),
+        **({"train_tasks": np.asarray(train_tasks, np.float64).tolist()}
+           if train_tasks is not None else {}),
         **(extra or {}),
     }
     return export_format.write(out_dir, arrays, manifest)
@@ -75,11 +81,14 @@ def _tuples(fields: dict) -> dict:
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):
     """Checkpoint of a training run → export directory."""
+    from mjx_pih import tasks as tasks_lib
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.pearl.loop import restore_params
 
     pearl, env_config = load_run_configs(run_dir)
     _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step)
+    train_tasks = tasks_lib.training_tasks(env_config, pearl.num_train_tasks, pearl.seed)
     return export_params(state.params, pearl, env_config, out_dir, sensor,
                          extra={"run_dir": os.path.abspath(run_dir),
-                                "grad_steps": int(state.grad_steps)})
+                                "grad_steps": int(state.grad_steps)},
+                         train_tasks=train_tasks)

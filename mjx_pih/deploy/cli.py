@@ -2,8 +2,8 @@
 
   MUJOCO_GL=egl mjx-pih-deploy runs/mp/export --tasks test --episodes 20 --steps 150
 
-Each episode is one adaptation trial on one hole (tasks drawn like training's: ``train`` uses
-the export's training-task seed, ``test`` the in-distribution test draw), on classic MuJoCo
+Each episode is one adaptation trial on one hole (``train``: the export's training tasks in
+turn; ``test``: fresh uniform draws within ±δ), on classic MuJoCo
 with a rendered eye-in-hand camera; m comes from OpenCV detections in those images and
 forward kinematics, never from the simulator's ground truth. Prints per-step progress and a
 success summary; ``--frames DIR`` saves every frame with the detections drawn; ``--out``
@@ -24,9 +24,17 @@ MM = 1e-3
 
 
 def _task_set(manifest: dict, which: str, count: int, seed: int) -> np.ndarray:
-    """Hole offsets (count, 3) in metres, drawn with numpy (no jax on the robot side)."""
+    """Hole offsets (count, 3) in metres.
+
+    ``train``: the export's training tasks (``train_tasks`` in its manifest), cycled;
+    ``test``: fresh in-distribution draws (uniform ±δ, numpy: no jax on the robot side)."""
     env = manifest["env_config"]
-    rng = np.random.default_rng({"train": 10_000, "test": 20_000}[which] + seed)
+    if which == "train":
+        if "train_tasks" not in manifest:
+            raise ValueError("this export does not list its training tasks; use --tasks test")
+        train = np.asarray(manifest["train_tasks"], np.float64)
+        return train[np.arange(count) % len(train)]
+    rng = np.random.default_rng(20_000 + seed)
     delta = env["train_offset_mm"] * MM
     xy = rng.uniform(-delta, delta, (count, 2))
     yaw = np.zeros((count, 1))
@@ -73,7 +81,11 @@ def main(argv=None) -> int:
     safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
                      manifest["workspace_high"], args.force_limit)
     setup = setup_from_manifest(manifest)
-    tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
+    try:
+        tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
+    except ValueError as err:
+        print(f"mjx-pih-deploy: {err}", file=sys.stderr)
+        return 2
     if args.frames:
         os.makedirs(args.frames, exist_ok=True)
 

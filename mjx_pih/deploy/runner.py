@@ -12,6 +12,7 @@ import numpy as np
 from mjx_pih.deploy import export_format
 
 MIN_VARIANCE = 1e-7
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as mjx_pih.pearl.networks
 MODES = ("single", "trajectory")
 
 
@@ -93,21 +94,25 @@ class PearlPolicy:
         var = 1.0 / precision.sum(-2)
         return var * (mean * precision).sum(-2), var
 
-    def action(self, obs, z):
-        """Deterministic policy action tanh(μ(o, z)) in [-1, 1]."""
+    def action(self, obs, z, rng: np.random.Generator | None = None):
+        """Policy action in [-1, 1]: tanh(μ(o, z)), or tanh(μ + σ ε) when ``rng`` is given."""
         x = np.concatenate([np.asarray(obs) * self.obs_scale, np.asarray(z)], axis=-1)
-        mean, _ = np.split(_mlp(self.policy, x), 2, axis=-1)
-        return np.tanh(mean)
+        mean, log_std = np.split(_mlp(self.policy, x), 2, axis=-1)
+        if rng is None:
+            return np.tanh(mean)
+        log_std = np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape))
 
 
 class Adapter:
     """Keeps the context of one robot episode sequence and the current z (host-side state)."""
 
     def __init__(self, policy: PearlPolicy, mode: str = "single", seed: int = 0,
-                 sample_z: bool = True):
+                 sample_z: bool = True, sample_actions: bool = True):
         if mode not in MODES:
             raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
         self.policy, self.mode, self.sample_z = policy, mode, sample_z
+        self.sample_actions = sample_actions
         self.rng = np.random.default_rng(seed)
         # Each transition is encoded once; its Gaussian factor is kept for later products.
         self.factor_means: list[np.ndarray] = []
@@ -122,7 +127,9 @@ class Adapter:
         return self.mean + np.sqrt(self.variance) * self.rng.standard_normal(self.mean.shape)
 
     def act(self, obs):
-        return self.policy.action(obs, self.z)
+        """The policy's action for ``obs`` under the current z (sampled unless told not to,
+        as in ``mjx_pih.pearl.adaptation``'s default)."""
+        return self.policy.action(obs, self.z, self.rng if self.sample_actions else None)
 
     def observe(self, obs, action, next_obs, signal, episode_ended: bool):
         """Add one transition; recompute the posterior when the mode says so."""

@@ -5,9 +5,11 @@
   resampled;
 * single-transition: the posterior is recomputed (and z resampled) after every step.
 
-Actions are the policy's mean (deterministic) by default, or sampled from it
-(``deterministic=False``: a policy that presses on one spot of the plate with a fixed z
-repeats that action forever when deterministic; sampling lets it keep probing). Every trial's first success step is returned,
+Actions are sampled from the policy by default, as in collection; ``deterministic=True`` takes
+its mean. Measured on CPSH (``benchmarks/results/train_pearl_mp_cpu_kl0001.json``): the same
+MP agent succeeds in 79 % of training-task trials with sampled actions and 7.5 % with its
+mean — a deterministic policy pressing on one spot of the plate repeats itself, while
+sampling keeps probing. Every trial's first success step is returned,
 so success rate against cumulative adaptation steps is ``mean(first_success <= k)``.
 """
 
@@ -33,7 +35,7 @@ class AdaptationResult(NamedTuple):
 
 
 def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
-          trials_per_task: int = 1, deterministic: bool = True) -> AdaptationResult:
+          trials_per_task: int = 1, deterministic: bool = False) -> AdaptationResult:
     """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task."""
     if mode not in MODES:
         raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
