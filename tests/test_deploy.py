@@ -65,6 +65,27 @@ def test_parity_with_jax(exported):
     assert np.std(policy.action(o, z)) > 1e-3  # not a trivially constant output
 
 
+def test_sampled_action_parity(exported, tmp_path):
+    """With the same noise ε, the runner's sampled action is tanh(μ + σ ε) of the JAX policy."""
+    nets = exported[0]
+    # Plain initial params: σ is of order 1 there (the fixture's scaled ones saturate tanh).
+    params = nets.init(jax.random.PRNGKey(5), ENV.obs_size, ENV.action_size,
+                       context_size(ENV.obs_size, ENV.action_size))
+    export_params(params, PEARL, ENV, str(tmp_path / "plain"))
+    policy = PearlPolicy.load(str(tmp_path / "plain"))
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-5e-3, 5e-3, (20, ENV.obs_size))
+    z = rng.normal(size=(20, PEARL.latent_size))
+    got = policy.action(o, z, np.random.default_rng(9))
+    eps = np.random.default_rng(9).standard_normal((20, ENV.action_size))
+    mean, log_std = nets.policy.apply(params["policy"],
+                                      jnp.asarray(o * policy.obs_scale, jnp.float32),
+                                      jnp.asarray(z, jnp.float32))
+    np.testing.assert_allclose(got, np.tanh(mean + np.exp(log_std) * eps), atol=1e-5)
+    assert np.all(np.abs(got) <= 1.0)
+    assert not np.allclose(got, policy.action(o, z), atol=1e-3)  # it is not the mean
+
+
 def test_runner_imports_no_jax(exported):
     _, _, out, _ = exported
     code = ("import sys, numpy as np\n"
