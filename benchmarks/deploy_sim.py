@@ -1,0 +1,62 @@
+"""Deployment on the simulated robot: success within N steps, camera m from rendered images.
+
+Runs ``mjx-pih-deploy`` (the same code a user runs) on the export's training tasks and on
+fresh in-distribution test holes, then records both summaries with the run's header. CPU
+only: the robot side has no GPU.
+
+  MUJOCO_GL=egl python -m benchmarks.deploy_sim EXPORT_DIR --episodes 20 --steps 150 \\
+      --out benchmarks/results/deploy_sim.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+
+from benchmarks.common import run_header, write_result
+from mjx_pih.deploy import cli
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("export_dir")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out", default="benchmarks/results/deploy_sim.json")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    summaries = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for which in ("train", "test"):
+            path = os.path.join(tmp, f"{which}.json")
+            rc = cli.main([args.export_dir, "--tasks", which, "--episodes", str(args.episodes),
+                           "--steps", str(args.steps), "--mode", args.mode,
+                           "--seed", str(args.seed), "--quiet", "--out", path])
+            if rc != 0:
+                return rc
+            with open(path) as f:
+                summaries[which] = json.load(f)
+    with open(os.path.join(args.export_dir, "manifest.json")) as f:
+        manifest = json.load(f)
+    result = {
+        **run_header("deploy_sim", "benchmarks.deploy_sim", argv, args.commit),
+        "export_manifest": {k: manifest.get(k) for k in
+                            ("variant", "sensor", "latent_size", "pearl_config", "commit",
+                             "train_success", "test_success")},
+        "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
+        "summaries": summaries,
+    }
+    print(f"success within {args.steps} steps: train {result['success_rate']['train']:.0%}, "
+          f"test {result['success_rate']['test']:.0%}")
+    write_result(args.out, result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
