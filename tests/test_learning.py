@@ -14,22 +14,25 @@ COMMON = {"envs_per_task": 4, "grad_steps": 200, "batch_size": 128, "context_bat
               "replay_capacity": 4000, "hidden": (64, 64), "reward_scale": 1.0, "gamma": 0.9}
 
 
-def _train_and_adapt(env, config, tasks, iterations, steps=40, trials=8):
+def _train_and_adapt(env, config, tasks, iterations, steps=40, trials=8, deterministic=False):
     trainer = make_trainer(env, config, tasks)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     iteration = jax.jit(trainer.iteration)
     for _ in range(iterations):
         state, _ = iteration(state)
     result = jax.jit(lambda p: adapt(trainer, p, jnp.asarray(tasks), jax.random.PRNGKey(1),
-                                     steps, "single", trials))(state.params)
+                                     steps, "single", trials, deterministic))(state.params)
     return float(jnp.mean(result.first_success <= steps))
 
 
 def test_sac_learns_single_goal_reaching():
     env = PointGoalEnv()
     tasks = np.array([[1.0, 0.0, 0.0]], np.float32)
-    untrained = _train_and_adapt(env, sac_from_scratch("r", **COMMON), tasks, iterations=1)
-    trained = _train_and_adapt(env, sac_from_scratch("r", **COMMON), tasks, iterations=25)
+    # One known goal: the policy's mean is the learned behaviour (no need to keep probing).
+    untrained = _train_and_adapt(env, sac_from_scratch("r", **COMMON), tasks, iterations=1,
+                                 deterministic=True)
+    trained = _train_and_adapt(env, sac_from_scratch("r", **COMMON), tasks, iterations=25,
+                               deterministic=True)
     assert untrained == 0.0
     assert trained >= 0.9
 

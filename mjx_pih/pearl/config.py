@@ -64,8 +64,13 @@ class PearlConfig:
     """Discount."""
     tau: float = 0.005
     """Polyak rate of the target Q networks."""
-    kl_weight: float = 0.1
-    """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1)."""
+    kl_weight: float = 0.001
+    """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1).
+
+    Measured on CPSH (CPU, smoke preset, 24 × 200 updates, benchmarks/results/
+    train_pearl_mp_cpu_kl*.json): with 0.1 the posterior collapses to the prior (summed KL
+    0.04 by iteration 9) and the context goes unused; success within 100 steps on train /
+    test tasks is 31 / 22 % with 0.01 and 79 / 55 % with 0.001."""
     reward_scale: float = 100.0
     """SAC reward = signal [m] · reward_scale."""
     iterations: int = 50
