@@ -4,6 +4,9 @@ Draws a random (unknown) camera, a hole within ±4 mm, a peg tip within ±6 mm o
 above the plate, and a horizontal move of up to 2 mm per axis; compares the signs of the x/y
 terms of camera m and privileged m on axis moves larger than 0.5 mm.
 
+The "images" case does the same with the deployment pipeline: frames rendered by the
+simulated robot (classic MuJoCo) and features found by OpenCV (``mjx_pih.deploy.vision``).
+
   python -m benchmarks.camera_agreement --out benchmarks/results/camera_agreement.json
 """
 
@@ -63,9 +66,51 @@ def sign_agreement(config: CameraConfig, n: int = 20000, seed: int = 0) -> dict:
             "coverage": float(detected.sum() / big.sum())}
 
 
+def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
+    """As ``sign_agreement``, on rendered frames with the OpenCV detector (CPU MuJoCo)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    from mjx_pih.deploy import vision
+    from mjx_pih.deploy.camera_m import camera_motion_terms
+    from mjx_pih.deploy.sim_robot import SimRobot
+
+    robot = SimRobot(seed=seed)
+    rng = np.random.default_rng(seed)
+
+    def frame(tip):
+        robot.data.qpos[:3] = tip
+        mujoco.mj_forward(robot.model, robot.data)
+        return vision.detect(robot.grab_image(), tip[2])
+
+    priv, cam, moved = [], [], []
+    for _ in range(n):
+        hole = np.array([*rng.uniform(-4, 4, 2) * MM, 0.0])
+        robot.reset(hole)  # a new camera each draw
+        tip = hole + np.array([*rng.uniform(-6, 6, 2) * MM, rng.uniform(0, 10) * MM])
+        # A peg below the surface would be inside the plate: lift it just above instead.
+        if np.all(np.abs(tip[:2] - hole[:2]) > HOLE_HALF - PEG_HALF) and tip[2] < 0.1 * MM:
+            tip[2] = 0.1 * MM
+        move = np.array([*rng.uniform(-2, 2, 2) * MM, 0.0])
+        terms = camera_motion_terms(frame(tip), frame(tip + move), tip, tip + move, -10 * MM)
+        priv.append(robot.privileged_axes(tip, tip + move))
+        cam.append(terms[:2])
+        moved.append(np.abs(move[:2]))
+    priv, cam, moved = map(np.asarray, (priv, cam, moved))
+    big = moved > 0.5 * MM
+    detected = big & (cam != 0)
+    agree = detected & (np.sign(priv) == np.sign(cam))
+    return {"agreement": float(agree.sum() / detected.sum()),
+            "agreement_x": float(agree[:, 0].sum() / detected[:, 0].sum()),
+            "agreement_y": float(agree[:, 1].sum() / detected[:, 1].sum()),
+            "coverage": float(detected.sum() / big.sum()), "draws": n}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=20000)
+    parser.add_argument("--image-draws", type=int, default=1000,
+                        help="draws of the rendered-image case (0: skip it)")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/camera_agreement.json")
     args = parser.parse_args(argv)
@@ -77,6 +122,8 @@ def main(argv=None) -> int:
                   for s in (0.0, 1.0, 2.0)})
     cases["no_occlusion"] = dataclasses.replace(base, occlusion=False)
     rows = {name: sign_agreement(cfg, args.draws) for name, cfg in cases.items()}
+    if args.image_draws:
+        rows["images"] = image_sign_agreement(args.image_draws)
     for name, row in rows.items():
         print(f"{name:16s} agreement {100 * row['agreement']:5.1f}% (x {100 * row['agreement_x']:5.1f}"
               f", y {100 * row['agreement_y']:5.1f})  coverage {100 * row['coverage']:5.1f}%")
