@@ -101,12 +101,18 @@ def main(argv=None) -> int:
     final = {f: float(np.mean(r["curve"][-1]["success_per_seed"])) for f, r in forms.items()}
     area = {f: float(np.mean([np.mean(c["success_per_seed"]) for c in r["curve"]]))
             for f, r in forms.items()}
-    chosen = max(SAC_FORMS, key=lambda f: (final[f], area[f]))
+    spread = {f: float(np.std(r["curve"][-1]["success_per_seed"])) for f, r in forms.items()}
+    best = max(SAC_FORMS, key=lambda f: (final[f], area[f]))
+    other = next(f for f in SAC_FORMS if f != best)
+    # A form is chosen only when its lead exceeds the seeds' spread; otherwise it is a tie.
+    decisive = final[best] - final[other] > max(spread.values())
+    chosen = best if decisive else "tie"
     result = {
         **run_header("sac_form", "benchmarks.sac_form", argv, args.commit),
         "env": args.env, "pearl_config": dataclasses.asdict(base), "seeds": args.seeds,
         "adapt_steps": steps, "trials_per_task": args.trials, "forms": forms,
-        "final_success_mean": final, "mean_success_over_curve": area, "chosen": chosen,
+        "final_success_mean": final, "final_success_std_over_seeds": spread,
+        "mean_success_over_curve": area, "chosen": chosen,
     }
     print(f"final success: {final}; mean over the curve: {area}; chosen: {chosen}")
     write_result(args.out, result)

@@ -5,7 +5,9 @@ Choices not fixed by the paper or SPEC.md (oyster's defaults where it has one):
 * SAC form (``sac_form``): "target_q" — twin Q + target Q networks + learned temperature
   (modern SAC) — or "v_network" — oyster's twin Q + V + target V, here with the same learned
   temperature so the two differ only in the value network. ``benchmarks/sac_form.py``
-  measures both; the default is the one it chose.
+  measures both (results/sac_form_*.json): on the hidden-goal probe they tie (final
+  success 90 ± 6 % vs 96 ± 3 % over 3 seeds, 63 % vs 59 % averaged over the curve), so the
+  default stays target_q, which needs no extra network.
 * Scales: observations and the context signal are divided by the action bound (2 mm), so a
   full step is 1; rewards are multiplied by ``reward_scale`` per metre (r ∈ [-2, 0] at 100).
 * Every iteration each training task collects ``prior_episodes`` episodes per env with
