@@ -6,8 +6,6 @@ import os
 import subprocess
 import sys
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import jax
 import numpy as np
 import pytest

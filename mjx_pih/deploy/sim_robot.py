@@ -14,6 +14,11 @@ Needs mujoco (and the runner needs numpy); not jax.
 from __future__ import annotations
 
 import math
+import os
+
+# Offscreen rendering on machines without a display (mujoco reads this when first imported).
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
 import numpy as np
