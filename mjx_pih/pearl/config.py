@@ -105,10 +105,12 @@ class PearlConfig:
 
 
 PRESETS = {
-    # A CPU-sized run: finishes in minutes on 2 cores.
-    "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=40, meta_batch=8,
+    # A CPU-sized run: minutes on 2 cores, and enough updates to learn part of the task
+    # (79 % / 55 % success on train / test tasks in benchmarks/results/
+    # train_pearl_mp_cpu_kl0001.json, which ran these sizes).
+    "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=200, meta_batch=8,
                          batch_size=128, context_batch=64, replay_capacity=5_000,
-                         iterations=10),
+                         iterations=24),
     # The GPU run of the issue: many tasks and envs, many updates per iteration.
     "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=500,
                          meta_batch=16, batch_size=256, context_batch=100,
