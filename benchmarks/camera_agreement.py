@@ -56,7 +56,11 @@ def _signs(config: CameraConfig, n: int, key):
 
 def sign_agreement(config: CameraConfig, n: int = 20000, seed: int = 0) -> dict:
     """Agreement on detected axis moves > 0.5 mm (overall, x, y) and detection coverage."""
-    priv, cam, moved = map(np.asarray, _signs(config, n, jax.random.PRNGKey(seed)))
+    return _agreement(*map(np.asarray, _signs(config, n, jax.random.PRNGKey(seed))))
+
+
+def _agreement(priv, cam, moved) -> dict:
+    """Sign agreement on axis moves > 0.5 mm where camera m has a term, and that coverage."""
     big = moved > 0.5 * MM
     detected = big & (cam != 0)
     agree = detected & (np.sign(priv) == np.sign(cam))
@@ -96,14 +100,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
         priv.append(robot.privileged_axes(tip, tip + move))
         cam.append(terms[:2])
         moved.append(np.abs(move[:2]))
-    priv, cam, moved = map(np.asarray, (priv, cam, moved))
-    big = moved > 0.5 * MM
-    detected = big & (cam != 0)
-    agree = detected & (np.sign(priv) == np.sign(cam))
-    return {"agreement": float(agree.sum() / detected.sum()),
-            "agreement_x": float(agree[:, 0].sum() / detected[:, 0].sum()),
-            "agreement_y": float(agree[:, 1].sum() / detected[:, 1].sum()),
-            "coverage": float(detected.sum() / big.sum()), "draws": n}
+    return {**_agreement(*map(np.asarray, (priv, cam, moved))), "draws": n}
 
 
 def main(argv=None) -> int:
