@@ -72,9 +72,6 @@ def _agreement(priv, cam, moved) -> dict:
 
 def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
     """As ``sign_agreement``, on rendered frames with the OpenCV detector (CPU MuJoCo)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import mujoco
-
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.camera_m import camera_motion_terms
     from mjx_pih.deploy.sim_robot import SimRobot
@@ -83,8 +80,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
 
     def frame(tip):
-        robot.data.qpos[:3] = tip
-        mujoco.mj_forward(robot.model, robot.data)
+        robot.place_tip(tip)
         return vision.detect(robot.grab_image(), tip[2])
 
     priv, cam, moved = [], [], []
@@ -97,7 +93,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
             tip[2] = 0.1 * MM
         move = np.array([*rng.uniform(-2, 2, 2) * MM, 0.0])
         terms = camera_motion_terms(frame(tip), frame(tip + move), tip, tip + move, -10 * MM)
-        priv.append(robot.privileged_axes(tip, tip + move))
+        priv.append(np.asarray(motion_to_hole_axes(tip, tip + move, hole))[:2])
         cam.append(terms[:2])
         moved.append(np.abs(move[:2]))
     return {**_agreement(*map(np.asarray, (priv, cam, moved))), "draws": n}

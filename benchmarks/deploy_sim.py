@@ -30,7 +30,6 @@ def main(argv=None) -> int:
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/deploy_sim.json")
     args = parser.parse_args(argv)
-    os.environ.setdefault("MUJOCO_GL", "egl")
     summaries = {}
     with tempfile.TemporaryDirectory() as tmp:
         for which in ("train", "test"):

@@ -90,9 +90,6 @@ def main(argv=None) -> int:
 
 def _time_detection(env: EnvConfig, frames: int, rng):
     """Per-frame time of ``vision.detect`` (and of rendering) on simulated-robot frames."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import mujoco
-
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.sim_robot import SimRobot
 
@@ -101,8 +98,7 @@ def _time_detection(env: EnvConfig, frames: int, rng):
     for _ in range(frames):
         robot.reset(np.array([*rng.uniform(-4e-3, 4e-3, 2), 0.0]))
         tip = np.array([*rng.uniform(-4e-3, 4e-3, 2), rng.uniform(0.5e-3, 10e-3)])
-        robot.data.qpos[:3] = tip
-        mujoco.mj_forward(robot.model, robot.data)
+        robot.place_tip(tip)
         t0 = time.perf_counter()
         image = robot.grab_image()
         t1 = time.perf_counter()

@@ -184,7 +184,8 @@ def main(argv=None) -> int:
             export_params(params, config, env.config, os.path.join(args.export_dir, f"seed{i}"),
                           extra={"train_success": float(train_success[i].mean()),
                                  "test_success": float(test_success[i].mean()),
-                                 "commit": args.commit},
+                                 **{k: header[k] for k in ("device", "jax", "commit",
+                                                           "command")}},
                           train_tasks=train_tasks)
         print(f"exported {args.seeds} seeds to {args.export_dir}")
     return 0

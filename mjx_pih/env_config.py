@@ -34,6 +34,11 @@ import math
 VARIANTS = ("position", "orientation")
 
 
+def tuples(fields: dict) -> dict:
+    """A config dict read from JSON, its lists turned back into the dataclasses' tuples."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraConfig:
     """Eye-in-hand pinhole camera whose intrinsics and mounting are unknown to the agent.
@@ -183,11 +188,10 @@ class EnvConfig:
     @classmethod
     def from_dict(cls, fields: dict) -> EnvConfig:
         """The config ``dataclasses.asdict`` wrote (JSON lists back to tuples)."""
-        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+        fields = tuples(fields)
         camera = fields.pop("camera", None)
         if isinstance(camera, dict):
-            camera = CameraConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                     for k, v in camera.items()})
+            camera = CameraConfig(**tuples(camera))
         return cls(**fields, **({"camera": camera} if camera is not None else {}))
 
     # Derived sizes (metres), computed once, never traced.

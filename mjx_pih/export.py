@@ -10,7 +10,7 @@ import jax
 import numpy as np
 
 from mjx_pih.deploy import export_format
-from mjx_pih.env_config import EnvConfig
+from mjx_pih.env_config import EnvConfig, tuples
 from mjx_pih.pearl.config import PearlConfig
 
 SENSORS = ("camera", "force")
@@ -70,13 +70,8 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
-    pearl = PearlConfig(**_tuples(raw["pearl"]))
+    pearl = PearlConfig(**tuples(raw["pearl"]))
     return pearl, EnvConfig.from_dict(raw["env"])
-
-
-def _tuples(fields: dict) -> dict:
-    """JSON turned the config's tuples into lists; turn them back."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):

@@ -18,6 +18,7 @@ from mjx_pih.deploy.session import check_deployable, return_to_start, run_trial,
 from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import export_params, workspace
+from mjx_pih.motion import motion_to_hole_axes
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.context import context_size
 from mjx_pih.pearl.networks import make_networks
@@ -40,14 +41,6 @@ def exported(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("export") / "mp")
     export_params(params, pearl, ENV, out)
     return out
-
-
-def _place(robot, tip):
-    import mujoco
-
-    robot.data.qpos[:3] = tip
-    robot.data.ctrl[:3] = tip
-    mujoco.mj_forward(robot.model, robot.data)
 
 
 def test_free_move_and_plate_stop(robot):
@@ -75,7 +68,7 @@ def test_detector_matches_projections(seed):
         task = np.array([*rng.uniform(-7, 7, 2) * MM, 0.0])
         robot.reset(task)  # a new focal length and mounting every time
         tip = np.array([*rng.uniform(-3, 3, 2) * MM, rng.choice([1.0, 5.0, 10.0]) * MM])
-        _place(robot, tip)
+        robot.place_tip(tip)
         det = vision.detect(robot.grab_image(), tip[2])
         peg_err.append(np.linalg.norm(det.peg - robot.true_projection(robot.tip_world())))
         if det.valid:
@@ -89,7 +82,7 @@ def test_detector_matches_projections(seed):
 
 def test_hidden_hole_is_not_detected(robot):
     robot.reset(np.array([0.5 * MM, 0.3 * MM, 0.0]))
-    _place(robot, np.array([0.0, 0.0, 1 * MM]))  # right above it: the peg hides the hole
+    robot.place_tip(np.array([0.0, 0.0, 1 * MM]))  # right above it: the peg hides the hole
     det = vision.detect(robot.grab_image(), 1 * MM)
     assert not det.valid
 
@@ -113,7 +106,7 @@ def test_image_m_signs_agree_with_privileged(robot):
             nxt = robot.read_pose()
             det2 = vision.detect(robot.grab_image(), nxt[2])
             cam = camera_motion_terms(det, det2, pose, nxt, -ENV.hole_depth_mm * MM)
-            priv = robot.privileged_axes(pose, nxt)
+            priv = np.asarray(motion_to_hole_axes(pose, nxt, robot.hole_top_world()))
             for ax in range(2):
                 if abs(nxt[ax] - pose[ax]) > 0.5 * MM and cam[ax] != 0:
                     covered += 1

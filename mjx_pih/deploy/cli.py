@@ -71,7 +71,6 @@ def main(argv=None) -> int:
         print(f"mjx-pih-deploy: {err}", file=sys.stderr)
         return 2
     manifest = policy.manifest
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.sim_robot import SimRobot
     from mjx_pih.env_config import EnvConfig

@@ -10,6 +10,7 @@ tip at least ``success_depth`` below the hole's top surface.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -80,8 +81,6 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
               max_steps: int, seed: int = 0,
               on_step: Callable[[int, dict], None] | None = None) -> TrialResult:
     """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames)."""
-    import time
-
     robot = safe.robot
     adapter = Adapter(policy, mode, seed=seed)
     runner_s = vision_s = 0.0
@@ -102,17 +101,17 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         t0 = time.perf_counter()
         det_next = vision.detect(image, nxt[2])
         vision_s += time.perf_counter() - t0
-        terms = camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
-                                    setup.yaw_scale)
+        m = float(camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
+                                      setup.yaw_scale).sum())
         detected += int(det.valid and det_next.valid)
         in_episode += 1
         success = bool(nxt[2] <= -setup.success_depth)
         ended = success or in_episode >= setup.episode_length
         t0 = time.perf_counter()
-        adapter.observe(pose, action, nxt, float(terms.sum()), ended)
+        adapter.observe(pose, action, nxt, m, ended)
         runner_s += time.perf_counter() - t0
         if on_step is not None:
-            on_step(t, {"pose": nxt, "action": action, "m": float(terms.sum()),
+            on_step(t, {"pose": nxt, "action": action, "m": m,
                         "detection": det_next, "image": image, "success": success})
         if success:
             return TrialResult(True, t + 1, adapter.updates, detected / (t + 1), runner_s,

@@ -66,8 +66,6 @@ class SimRobot:
         self.renderer = (mujoco.Renderer(self.model, cam.image_height, cam.image_width)
                          if render else None)
         self.dims = self.config.action_size
-        self.max_step = self.config.max_step_mm * MM
-        self.depth = self.config.hole_depth_mm * MM
         self.task = np.zeros(3)
         self.focal = 0.0
         self.reset(np.zeros(3))
@@ -156,11 +154,11 @@ class SimRobot:
     def success(self) -> bool:
         return bool(self.data.qpos[2] <= -self.config.success_depth_mm * MM)
 
-    def privileged_axes(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-        """Signed per-axis terms of privileged m for x and y (tests compare signs)."""
-        hole = self.task[:2]
-        moved = np.abs(after[:2] - before[:2])
-        return np.sign(np.abs(before[:2] - hole) - np.abs(after[:2] - hole)) * moved
+    def place_tip(self, tip) -> None:
+        """Put the peg tip at ``tip`` (x, y, z) at rest, without physics (frames, tests)."""
+        self.data.qpos[:3] = tip
+        self.data.ctrl[:3] = tip
+        mujoco.mj_forward(self.model, self.data)
 
     def true_projection(self, point_world) -> np.ndarray:
         """Pixel of a world point in the current camera (pinhole of the rendered frame)."""

@@ -56,23 +56,16 @@ def _masks(image: np.ndarray, config: DetectorConfig):
     return peg, dark
 
 
-def _largest_component(mask: np.ndarray) -> np.ndarray:
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if count <= 1:
-        return np.zeros_like(mask)
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return (labels == best).astype(np.uint8)
-
-
-def _inner_component(mask: np.ndarray) -> np.ndarray:
-    """Largest component not touching the image border (what lies beyond the plate is not
-    the hole)."""
+def _largest_component(mask: np.ndarray, off_border: bool = False) -> np.ndarray:
+    """The mask's largest connected component; with ``off_border``, the largest one not
+    touching the image border (what lies beyond the plate is not the hole)."""
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     h, w = mask.shape
     best, area = 0, 0
     for i in range(1, count):
         x, y, bw, bh, a = stats[i]
-        if x > 0 and y > 0 and x + bw < w and y + bh < h and a > area:
+        inside = x > 0 and y > 0 and x + bw < w and y + bh < h
+        if (inside or not off_border) and a > area:
             best, area = i, a
     return (labels == best).astype(np.uint8) if best else np.zeros_like(mask)
 
@@ -103,9 +96,7 @@ def _peg_feature(peg: np.ndarray):
     if bottom.sum() < 3:
         return None
     edge = points[bottom]
-    if len(edge) < 3:
-        return None
-    (du, dv), _ = _principal_direction(edge)
+    du, dv = _principal_direction(edge)
     if du < 0:
         du, dv = -du, -dv
     along = edge @ np.array([du, dv])
@@ -118,9 +109,8 @@ def _peg_feature(peg: np.ndarray):
 
 
 def _principal_direction(points):
-    centred = points - points.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    return vt[0], points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
+    return vt[0]
 
 
 DEFAULT_DETECTOR = DetectorConfig()
@@ -136,7 +126,7 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     if found is None:
         return empty
     peg_px, peg_angle, peg_edge = found
-    points, normals = _outline(_inner_component(dark))
+    points, normals = _outline(_largest_component(dark, off_border=True))
     if len(points) == 0:
         return empty._replace(peg=peg_px, peg_angle=peg_angle)
     near_peg = cv2.dilate(peg, np.ones((2 * config.occlusion_margin_px + 1,) * 2, np.uint8))
