@@ -70,18 +70,42 @@ def _agreement(priv, cam, moved) -> dict:
             "coverage": float(detected.sum() / big.sum())}
 
 
-def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
-    """As ``sign_agreement``, on rendered frames with the OpenCV detector (CPU MuJoCo)."""
+def image_sign_agreement(n: int = 1000, seed: int = 0,
+                         config: CameraConfig | None = None) -> dict:
+    """As ``sign_agreement``, on rendered frames with the OpenCV detector (CPU MuJoCo).
+
+    Also scores the training-time camera model (``mjx_pih.camera``) frame by frame: with the
+    rendered frame's own camera, noise and dropout off, does it call the hole detected
+    exactly when the OpenCV detector does (``validity_match``), and how often (``model_valid``
+    beside ``image_valid``)?
+    """
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.camera_m import camera_motion_terms
     from mjx_pih.deploy.sim_robot import SimRobot
+    from mjx_pih.env_config import EnvConfig
 
-    robot = SimRobot(seed=seed)
+    config = config or CameraConfig()
+    robot = SimRobot(EnvConfig(camera=config), seed=seed)
     rng = np.random.default_rng(seed)
+    exact = dataclasses.replace(config, pixel_noise_px=0.0, dropout_prob=0.0)
+    centre = jnp.array([config.image_width, config.image_height], jnp.float32) / 2
 
-    def frame(tip):
+    @jax.jit
+    def model_valid(focal, rotation, offset, tip, hole):
+        cam = camera_lib.CameraParams(jnp.stack([focal, focal]), centre, rotation, offset)
+        return camera_lib.detect_features(jax.random.PRNGKey(0), cam, exact, tip, 0.0, hole,
+                                          0.0, PEG_HALF, PEG_LEN, HOLE_HALF).valid
+
+    validity = []  # (image, model) per frame
+
+    def frame(tip, hole):
         robot.place_tip(tip)
-        return vision.detect(robot.grab_image(), tip[2])
+        det = vision.detect(robot.grab_image(), tip[2])
+        validity.append((det.valid, bool(model_valid(
+            jnp.float32(robot.focal), jnp.asarray(robot.camera_rotation, jnp.float32),
+            jnp.asarray(robot.camera_offset, jnp.float32), jnp.asarray(tip, jnp.float32),
+            jnp.asarray(hole, jnp.float32)))))
+        return det
 
     priv, cam, moved = [], [], []
     for _ in range(n):
@@ -92,11 +116,15 @@ def image_sign_agreement(n: int = 1000, seed: int = 0) -> dict:
         if np.all(np.abs(tip[:2] - hole[:2]) > HOLE_HALF - PEG_HALF) and tip[2] < 0.1 * MM:
             tip[2] = 0.1 * MM
         move = np.array([*rng.uniform(-2, 2, 2) * MM, 0.0])
-        terms = camera_motion_terms(frame(tip), frame(tip + move), tip, tip + move, -10 * MM)
+        terms = camera_motion_terms(frame(tip, hole), frame(tip + move, hole), tip, tip + move,
+                                    -10 * MM)
         priv.append(np.asarray(motion_to_hole_axes(tip, tip + move, hole))[:2])
         cam.append(terms[:2])
         moved.append(np.abs(move[:2]))
-    return {**_agreement(*map(np.asarray, (priv, cam, moved))), "draws": n}
+    image, model = np.asarray(validity).T
+    return {**_agreement(*map(np.asarray, (priv, cam, moved))), "draws": n,
+            "image_valid": float(image.mean()), "model_valid": float(model.mean()),
+            "validity_match": float((image == model).mean())}
 
 
 def main(argv=None) -> int:

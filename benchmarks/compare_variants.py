@@ -32,25 +32,33 @@ from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.evaluation import adaptation_curves, steps_to_reach
 from mjx_pih.pearl.adaptation import adapt
-from mjx_pih.pearl.config import preset, sac_from_scratch
+from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
 from mjx_pih.pearl.train import make_trainer
 
 
-def train_variant(env, config, seeds, train_tasks, log):
+def train_variant(env, config, seeds, train_tasks, log, max_train_s=None):
+    """Meta-train all seeds in one compile; stop early once ``max_train_s`` has passed."""
     trainer = make_trainer(env, config, train_tasks)
     state = jax.jit(jax.vmap(trainer.init))(
         jax.random.split(jax.random.PRNGKey(config.seed), seeds))
     step = jax.jit(jax.vmap(trainer.iteration))
     t0 = time.perf_counter()
+    done = 0
     for i in range(config.iterations):
         state, metrics = step(state)
+        done = i + 1
+        if max_train_s is not None and time.perf_counter() - t0 > max_train_s:
+            jax.block_until_ready(state)
+            log(f"  {config.variant} stopped after iteration {done}: --max-train-s "
+                f"{max_train_s:.0f} s reached")
+            break
         if (i + 1) % max(1, config.iterations // 5) == 0:
             log(f"  {config.variant} iter {i + 1}/{config.iterations} critic "
                 f"{float(np.mean(metrics['critic_loss'])):.3f} posterior-success "
                 f"{float(np.mean(metrics.get('posterior_success', np.nan))):.2f} "
                 f"({time.perf_counter() - t0:.0f} s)")
     jax.block_until_ready(state)
-    return trainer, state, time.perf_counter() - t0
+    return trainer, state, time.perf_counter() - t0, done
 
 
 def sac_curve(env, base, task, iterations, trials, key):
@@ -100,7 +108,7 @@ def claims(result: dict, level: float = 0.95) -> list[dict]:
                          "measured": {"MR": mr, "MP": mpv},
                          "reached": mr is not None and mpv is not None and mr < mpv})
             sac = data.get("sac")
-            if sac:
+            if sac and "MP" in curves:
                 mp_steps = steps_to_reach(curves["MP"]["sets"]["test"]["single"]["mean"], 0.9)
                 sac_steps = [steps_to_reach(s, 0.9) for s in sac["success"]]
                 reached = [s for s in sac_steps if s is not None]
@@ -139,7 +147,8 @@ def print_claims(rows):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--setting", default="position", choices=["position", "orientation"])
-    parser.add_argument("--variants", nargs="+", default=["OP", "MP", "MR"])
+    parser.add_argument("--variants", nargs="*", default=["OP", "MP", "MR"],
+                        help="none: only SAC from scratch (split runs)")
     parser.add_argument("--preset", default="smoke")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--iterations", type=int, default=None)
@@ -150,6 +159,8 @@ def main(argv=None) -> int:
     parser.add_argument("--ood-tasks", type=int, default=16)
     parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
     parser.add_argument("--sac-iterations", type=int, default=30)
+    parser.add_argument("--max-train-s", type=float, default=None,
+                        help="stop each variant's training after this many seconds")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. kl_weight=0.01")
     parser.add_argument("--tag", default="", help="suffix of the output files (split runs)")
@@ -196,6 +207,11 @@ def main(argv=None) -> int:
         overrides["grad_steps"] = args.grad_steps
     from benchmarks.train_pearl import parse_overrides
 
+    unknown = sorted(set(args.variants) - set(VARIANTS))
+    if unknown:
+        parser.error(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
+    if not args.variants and not (args.sac_tasks and args.setting == "position"):
+        parser.error("nothing to run: no --variants and no SAC from scratch")
     try:
         overrides.update(parse_overrides(args.set))
         base = preset(args.preset, **overrides)
@@ -210,12 +226,14 @@ def main(argv=None) -> int:
     for variant in args.variants:
         config = dataclasses.replace(base, variant=variant)
         log(f"{args.setting}: training {variant} × {args.seeds} seeds")
-        trainer, state, train_s = train_variant(env, config, args.seeds, train_tasks, log)
+        trainer, state, train_s, done = train_variant(env, config, args.seeds, train_tasks,
+                                                      log, args.max_train_s)
         t0 = time.perf_counter()
         setting["curves"][variant] = adaptation_curves(
             trainer, state.params, task_sets, args.adapt_steps, args.trials,
             jax.random.PRNGKey(1))
         setting["timing_s"][variant] = {"train": train_s, "eval": time.perf_counter() - t0,
+                                        "iterations_done": done,
                                         "env_steps_per_seed": int(state.env_steps[0])}
     if args.sac_tasks and args.setting == "position":
         sac_base = {k: v for k, v in dataclasses.asdict(base).items()
@@ -234,8 +252,9 @@ def main(argv=None) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
     from eval import plots
 
-    plots.success_figure(setting["curves"],
-                         os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"))
+    if setting["curves"]:
+        plots.success_figure(setting["curves"],
+                             os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"))
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
                              os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)

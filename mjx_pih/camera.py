@@ -98,6 +98,30 @@ def _segment_hits_box(start, end, half_size):
     return (t_enter <= t_exit) & (t_exit > 0.0) & (t_enter < 1.0 - 1e-6)
 
 
+RIM_SEGMENTS = 12  # per hole edge
+
+
+def _visible_rim_px(cam, r_world_cam, cam_pos, r_ee, tip, hole_top, hole_yaw, peg_half,
+                    peg_length, hole_half):
+    """Visible outline of the hole's top square, in pixels, per edge direction: (2,)."""
+    t = jnp.linspace(-1.0, 1.0, RIM_SEGMENTS + 1)
+    # Edges 0, 1 run along the hole's x (at y = ±half); edges 2, 3 along its y.
+    along_x = jnp.stack([jnp.stack([t, jnp.full_like(t, s)], axis=-1) for s in (1.0, -1.0)])
+    along_y = along_x[..., ::-1]
+    local = hole_half * jnp.concatenate([along_x, along_y])  # (4, K + 1, 2)
+    points = hole_top + jnp.einsum("ij,ekj->eki", rot_z(hole_yaw)[:, :2], local)
+    pixels, _ = jax.vmap(jax.vmap(lambda p: _project(cam, r_world_cam, cam_pos, p)))(points)
+    lengths = jnp.linalg.norm(pixels[:, 1:] - pixels[:, :-1], axis=-1)  # (4, K)
+    mids = (points[:, 1:] + points[:, :-1]) / 2
+    start = r_ee.T @ (cam_pos - tip)
+    ends = (mids - tip) @ r_ee  # rows: r_ee.T @ (mid - tip), in the peg frame
+    lo = jnp.array([peg_half, peg_half, 0.0])
+    hi = jnp.array([peg_half, peg_half, peg_length])
+    hidden = jax.vmap(jax.vmap(lambda end: _segment_hits_box(start, end, (lo, hi))))(ends)
+    per_edge = jnp.sum(jnp.where(hidden, 0.0, lengths), axis=-1)
+    return jnp.stack([per_edge[0] + per_edge[1], per_edge[2] + per_edge[3]])
+
+
 def detect_features(
     key: jax.Array,
     cam: CameraParams,
@@ -143,17 +167,14 @@ def detect_features(
     detected = jax.random.uniform(k_drop, (2,)) >= config.dropout_prob
     valid = peg_ok & hole_ok & in_image & jnp.all(detected)
     if config.occlusion:
-        # A square hole is found from its visible outline: it is detected while at least
-        # ``min_visible_corners`` of its top corners are not hidden behind the peg (rays
-        # camera → corner tested against the peg box, in the peg frame).
-        start = r_ee.T @ (cam_pos - tip)
-        signs = jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
-        corners = hole_top + (rot_z(hole_yaw)[:, :2] @ (hole_half * signs.T)).T
-        ends = (corners - tip) @ r_ee  # rows: r_ee.T @ (corner - tip)
-        lo = jnp.array([peg_half, peg_half, 0.0])
-        hi = jnp.array([peg_half, peg_half, peg_length])
-        hidden = jax.vmap(lambda end: _segment_hits_box(start, end, (lo, hi)))(ends)
-        valid = valid & (jnp.sum(~hidden) >= config.min_visible_corners)
+        # The detector finds the hole from the visible part of its top outline: it needs
+        # ``min_rim_px`` pixels of outline along each of the square's two edge directions.
+        # Each edge is cut into segments; a segment is visible when the ray camera → its
+        # midpoint misses the peg box (grown by the detector's occlusion margin).
+        visible = _visible_rim_px(cam, r_world_cam, cam_pos, r_ee, tip, hole_top, hole_yaw,
+                                  peg_half + config.occlusion_margin_mm * MM, peg_length,
+                                  hole_half)
+        valid = valid & jnp.all(visible >= config.min_rim_px)
 
     def angle(a, b):
         d = b - a

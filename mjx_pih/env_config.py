@@ -68,8 +68,15 @@ class CameraConfig:
     """Probability that a feature is not detected in a frame (besides true occlusion)."""
     occlusion: bool = True
     """Whether the peg can hide the hole from the camera."""
-    min_visible_corners: int = 2
-    """The hole is detected while at least this many of its 4 top corners are visible."""
+    min_rim_px: float = 10.0
+    """The hole is detected while, for each of its two edge directions, at least this many
+    pixels of its top outline are visible. With ``occlusion_margin_mm`` calibrated against the
+    OpenCV detector on rendered frames: at 10 px and 1 mm the model calls 54 % of frames
+    detected where the detector finds 55 %, and agrees with it on 91 % of frames
+    (``benchmarks.camera_agreement``, case "images", ``validity_match``)."""
+    occlusion_margin_mm: float = 1.0
+    """Outline within this distance of the peg's silhouette counts as hidden (the detector
+    drops rim pixels next to the peg, which may be occlusion edges)."""
 
     def __post_init__(self):
         lo, hi = self.focal_px
@@ -81,8 +88,9 @@ class CameraConfig:
             raise ValueError(f"pixel_noise_px must be >= 0, got {self.pixel_noise_px}")
         if self.image_width <= 0 or self.image_height <= 0:
             raise ValueError("image size must be positive")
-        if not 1 <= self.min_visible_corners <= 4:
-            raise ValueError(f"min_visible_corners must be in 1..4, got {self.min_visible_corners}")
+        if self.min_rim_px < 0 or self.occlusion_margin_mm < 0:
+            raise ValueError("min_rim_px and occlusion_margin_mm must be >= 0, got "
+                             f"{self.min_rim_px} and {self.occlusion_margin_mm}")
         if self.mount_offset_mm[2] <= 0:
             raise ValueError("the camera must be mounted above the peg tip (mount z > 0)")
 

@@ -22,7 +22,7 @@ def _agreement(config, n=20000, seed=0):
 def test_camera_signs_agree_with_privileged_at_default_noise():
     agreement, coverage = _agreement(CameraConfig())
     assert agreement >= 0.95, agreement
-    assert coverage >= 0.7, coverage  # the peg hides the hole in the rest
+    assert 0.35 <= coverage <= 0.7, coverage  # the peg hides the hole in the rest
 
 
 def test_dropout_lowers_coverage_not_agreement():
@@ -38,8 +38,8 @@ def test_pixel_noise_degrades_gracefully():
     assert clean > noisy > 0.7
 
 
-def test_occlusion_hides_corners_behind_peg():
-    # A hole right under the peg is hidden by the peg's body (rays camera → corners pass
+def test_occlusion_hides_the_hole_outline_behind_peg():
+    # A hole right under the peg is hidden by the peg's body (rays camera → its outline pass
     # through it); a hole well on the camera's side (-y) is seen.
     strict = CameraConfig(dropout_prob=0.0)
     cam = camera_lib.sample_camera(jax.random.PRNGKey(0), strict)
@@ -53,6 +53,26 @@ def test_occlusion_hides_corners_behind_peg():
     assert not valid(strict, (0.0, 1 * MM))
     assert valid(strict, (0.0, -20 * MM))
     assert valid(dataclasses.replace(strict, occlusion=False), (0.0, 1 * MM))
+
+
+def test_visible_rim_is_measured_per_edge_direction():
+    # Camera straight above the tip (no jitter, f = 300 px, 130 mm up), the hole 6 mm to +x
+    # of a tip 5 mm up: the peg box (grown by the margin) hides nothing of a hole that far,
+    # so each edge direction shows its full outline, 2 edges · 11 mm · f / depth pixels.
+    config = CameraConfig(dropout_prob=0.0, occlusion_margin_mm=0.0)
+    cam = camera_lib.CameraParams(jnp.array([300.0, 300.0]), jnp.array([160.0, 120.0]),
+                                  jnp.diag(jnp.array([1.0, -1.0, -1.0])),
+                                  jnp.array([0.0, 0.0, 130.0]) * MM)
+    tip = jnp.array([0.0, 0.0, 5.0]) * MM
+    hole = jnp.array([16.0, 0.0, 0.0]) * MM
+    rim = camera_lib._visible_rim_px(cam, cam.rotation, tip + cam.offset, jnp.eye(3), tip,
+                                     hole, 0.0, PEG_HALF, PEG_LEN, HOLE_HALF)
+    full = 2 * 11.0 * 300.0 / 135.0
+    assert jnp.allclose(rim, full, rtol=1e-4), (rim, full)
+    # Right under the tip the peg covers it all.
+    rim = camera_lib._visible_rim_px(cam, cam.rotation, tip + cam.offset, jnp.eye(3), tip,
+                                     jnp.zeros(3), 0.0, PEG_HALF, PEG_LEN, HOLE_HALF)
+    assert jnp.all(rim == 0.0), rim
 
 
 @pytest.mark.parametrize("focal", [(250.0, 251.0), (449.0, 450.0)])

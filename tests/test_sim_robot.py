@@ -177,3 +177,13 @@ def test_deploy_cli_runs_without_jax(exported, tmp_path):
     summary = json.loads(out.read_text())
     assert summary["episodes"] == 2 and len(summary["per_episode"]) == 2
     assert 0.0 <= summary["success_rate"] <= 1.0
+
+
+def test_training_camera_model_sees_what_the_detector_sees():
+    # The camera m the agent trains with (mjx_pih.camera) must miss the hole in the frames
+    # where the OpenCV detector misses it, or deployment meets gaps it never trained on.
+    from benchmarks.camera_agreement import image_sign_agreement
+
+    row = image_sign_agreement(n=30, seed=5)
+    assert row["validity_match"] >= 0.8, row
+    assert abs(row["model_valid"] - row["image_valid"]) <= 0.15, row

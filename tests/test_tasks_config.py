@@ -57,7 +57,7 @@ def test_bad_env_config_raises(kwargs, message):
     ({"dropout_prob": 1.0}, "dropout_prob"),
     ({"pixel_noise_px": -1.0}, "pixel_noise_px"),
     ({"mount_offset_mm": (0.0, 0.0, -5.0)}, "above"),
-    ({"min_visible_corners": 5}, "min_visible_corners"),
+    ({"min_rim_px": -1.0}, "min_rim_px"),
 ])
 def test_bad_camera_config_raises(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -103,6 +103,7 @@ class SimRobot:
                   + cam.mount_offset_jitter_mm * self.rng.uniform(-1, 1, 3)) * MM
         jitter = np.deg2rad(cam.mount_rotation_jitter_deg) * self.rng.uniform(-1, 1, 3)
         rot_cv = look_at_tip(offset) @ _euler_xyz(jitter)
+        self.camera_rotation, self.camera_offset = rot_cv, offset  # tests and benchmarks only
         rot_mj = rot_cv * np.array([1.0, -1.0, -1.0])  # MuJoCo cameras look along -z, y up
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, rot_mj.reshape(-1))
