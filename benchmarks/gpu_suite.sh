@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# The GPU benchmarks, in the stages one 10-minute device command holds.
+#
+#   benchmarks/gpu_suite.sh STAGE OUT_DIR [MAX_TRAIN_S]
+#
+# Stages:
+#   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
+#                per-seed exports; then brax SAC beside our learner (a timing, alone too).
+#   position     compare_variants, position setting: OP, MP and MR (× 3 seeds) and SAC from
+#                scratch as four concurrent processes on the one GPU, plus the MP-camera agent
+#                for deployment (train_pearl, motion_source=camera, exported).
+#   orientation  compare_variants, yaw setting: OP and MP concurrently.
+#
+# Each process gets a time limit so the stage always ends in time to pack its results:
+# everything lands in OUT_DIR/STAGE.tar (results JSONs, figures, exports, logs). Concurrent
+# processes share the GPU, so only the "learner" stage's timings are clean; the others record
+# their own wall clock, which is the benchmark's.
+set -u
+stage=${1:?stage}
+out=${2:?out dir}
+max_train_s=${3:-300}
+work=/tmp/gpu_suite/$stage
+mkdir -p "$work" "$out"
+export PYTHONUNBUFFERED=1
+budget=$((max_train_s + 200))  # training, then compile and evaluation
+
+run() {  # run NAME ARGS...: a time-limited python -m, logged
+    local name=$1
+    shift
+    timeout "$budget" python -m "$@" >"$work/$name.log" 2>&1
+    echo "$name: exit $? ($(tail -n 1 "$work/$name.log"))"
+}
+
+case $stage in
+learner)
+    run train_mp benchmarks.train_pearl --preset paper --variant MP --seeds 3 --eval-every 10 \
+        --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
+        --out "$work/train_pearl_mp_paper.json"
+    budget=200 run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
+    ;;
+position)
+    export XLA_PYTHON_CLIENT_PREALLOCATE=false
+    for v in OP MP MR; do
+        run "cmp_$v" benchmarks.compare_variants --setting position --variants "$v" \
+            --preset paper --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
+            --tag "_$v" --out-dir "$work/compare" &
+    done
+    run cmp_sac benchmarks.compare_variants --setting position --variants --preset paper \
+        --sac-tasks 4 --tag _sac --out-dir "$work/compare" &
+    run train_mp_camera benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
+        --set motion_source=camera --eval-every 20 --max-train-s "$max_train_s" \
+        --export-dir "$work/export_mp_camera" --out "$work/train_pearl_mp_paper_camera.json" &
+    wait
+    ;;
+orientation)
+    export XLA_PYTHON_CLIENT_PREALLOCATE=false
+    for v in OP MP; do
+        run "cmp_$v" benchmarks.compare_variants --setting orientation --variants "$v" \
+            --preset paper --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
+            --tag "_$v" --out-dir "$work/compare" &
+    done
+    wait
+    ;;
+*)
+    echo "unknown stage $stage (learner | position | orientation)" >&2
+    exit 2
+    ;;
+esac
+tar -C "$(dirname "$work")" -cf "$out/$stage.tar" "$stage"
+echo "packed $out/$stage.tar"
