@@ -71,8 +71,8 @@ class CameraConfig:
     min_rim_px: float = 10.0
     """The hole is detected while, for each of its two edge directions, at least this many
     pixels of its top outline are visible. With ``occlusion_margin_mm`` calibrated against the
-    OpenCV detector on rendered frames: at 10 px and 1 mm the model calls 54 % of frames
-    detected where the detector finds 55 %, and agrees with it on 91 % of frames
+    OpenCV detector on rendered frames: at 10 px and 1 mm the model calls 56.4 % of 2000
+    rendered frames detected, the detector 56.2 %, and they agree on 94 % of frames
     (``benchmarks.camera_agreement``, case "images", ``validity_match``)."""
     occlusion_margin_mm: float = 1.0
     """Outline within this distance of the peg's silhouette counts as hidden (the detector

@@ -57,9 +57,8 @@ def test_occlusion_hides_the_hole_outline_behind_peg():
 
 def test_visible_rim_is_measured_per_edge_direction():
     # Camera straight above the tip (no jitter, f = 300 px, 130 mm up), the hole 6 mm to +x
-    # of a tip 5 mm up: the peg box (grown by the margin) hides nothing of a hole that far,
+    # of a tip 5 mm up: the peg box (no margin) hides nothing of a hole that far,
     # so each edge direction shows its full outline, 2 edges · 11 mm · f / depth pixels.
-    config = CameraConfig(dropout_prob=0.0, occlusion_margin_mm=0.0)
     cam = camera_lib.CameraParams(jnp.array([300.0, 300.0]), jnp.array([160.0, 120.0]),
                                   jnp.diag(jnp.array([1.0, -1.0, -1.0])),
                                   jnp.array([0.0, 0.0, 130.0]) * MM)
