@@ -36,7 +36,7 @@ learner)
     run train_mp benchmarks.train_pearl --preset paper --variant MP --seeds 3 --eval-every 10 \
         --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
         --out "$work/train_pearl_mp_paper.json"
-    budget=200 run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
+    budget=${BRAX_S:-200} run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
     ;;
 position)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false

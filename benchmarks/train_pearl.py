@@ -31,6 +31,10 @@ from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.train import make_trainer
 
 
+TRACED = ("critic_loss", "q_mean", "alpha", "entropy", "kl", "prior_success",
+          "posterior_success")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="smoke")
@@ -93,6 +97,7 @@ def main(argv=None) -> int:
     compile_s = time.perf_counter() - t0
     print(f"iteration compiled in {compile_s:.1f} s", flush=True)
     history = []
+    trace = {k: [] for k in TRACED}  # per-iteration means over seeds and gradient steps
     header = run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit)
     t_train = time.perf_counter()
     done = 0
@@ -100,6 +105,9 @@ def main(argv=None) -> int:
     for i in range(config.iterations):
         state, metrics = compiled(state)
         done = i + 1
+        m = jax.device_get(metrics)
+        for k in TRACED:
+            trace[k].append(float(np.mean(m[k])) if k in m else None)
         if args.eval_every and done % args.eval_every == 0 and done < config.iterations:
             t_eval = time.perf_counter()
             k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
@@ -117,10 +125,11 @@ def main(argv=None) -> int:
             # A partial record, so a run killed later still leaves what it measured.
             write_result(args.out, {**header, "complete": False, "variant": args.variant,
                                     "pearl_config": dataclasses.asdict(config),
-                                    "compile_s": compile_s, "history": history})
+                                    "compile_s": compile_s, "history": history,
+                                    "trace": trace})
         if (i + 1) % max(1, config.iterations // 10) == 0:
-            m = jax.device_get(metrics)
             print(f"iter {i + 1}/{config.iterations}: critic {float(np.mean(m['critic_loss'])):.3f}"
+                  f" q {float(np.mean(m['q_mean'])):.2f} alpha {float(np.mean(m['alpha'])):.3f}"
                   f" kl {float(np.mean(m['kl'])):.2f} prior-success "
                   f"{float(np.mean(m['prior_success'])):.2f} posterior-success "
                   f"{float(np.mean(m.get('posterior_success', np.nan))):.2f} "
@@ -169,6 +178,7 @@ def main(argv=None) -> int:
         "train_success_per_task": train_success.tolist(),
         "test_success_per_task": test_success.tolist(),
         "history": history,
+        "trace": trace,
     }
     print(f"success within {args.adapt_steps} steps, per seed: train "
           f"{np.round(train_success.mean(1), 3).tolist()} test "
