@@ -30,7 +30,6 @@ from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.train import make_trainer
 
-
 TRACED = ("critic_loss", "q_mean", "alpha", "entropy", "kl", "prior_success",
           "posterior_success")
 
