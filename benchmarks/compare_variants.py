@@ -47,13 +47,14 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None):
     for i in range(config.iterations):
         state, metrics = step(state)
         done = i + 1
-        if max_train_s is not None and time.perf_counter() - t0 > max_train_s:
-            jax.block_until_ready(state)
-            log(f"  {config.variant} stopped after iteration {done}: --max-train-s "
-                f"{max_train_s:.0f} s reached")
-            break
-        if (i + 1) % max(1, config.iterations // 5) == 0:
-            log(f"  {config.variant} iter {i + 1}/{config.iterations} critic "
+        if max_train_s is not None:
+            jax.block_until_ready(metrics)  # dispatch is asynchronous: time the finished work
+            if time.perf_counter() - t0 > max_train_s:
+                log(f"  {config.variant} stopped after iteration {done}: --max-train-s "
+                    f"{max_train_s:.0f} s reached")
+                break
+        if done % max(1, config.iterations // 5) == 0:
+            log(f"  {config.variant} iter {done}/{config.iterations} critic "
                 f"{float(np.mean(metrics['critic_loss'])):.3f} posterior-success "
                 f"{float(np.mean(metrics.get('posterior_success', np.nan))):.2f} "
                 f"({time.perf_counter() - t0:.0f} s)")
