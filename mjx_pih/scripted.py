@@ -39,15 +39,19 @@ def spiral_action(env: PegInHoleEnv, obs: jax.Array, t: jax.Array, pitch_mm: flo
     return action
 
 
-def spiral_search(env: PegInHoleEnv, tasks: jax.Array, key: jax.Array) -> RolloutStats:
-    """Run one episode per task row (tasks: (batch, 3)) with the spiral search; jittable."""
+def spiral_search(env: PegInHoleEnv, tasks: jax.Array, key: jax.Array,
+                  pitch_mm: float = 1.0) -> RolloutStats:
+    """Run one episode per task row (tasks: (batch, 3)) with the spiral search; jittable.
+
+    ``pitch_mm`` is the distance between the spiral's turns."""
     n = tasks.shape[0]
     state = jax.vmap(env.reset_task)(jax.random.split(key, n), tasks)
     length = env.config.episode_length
 
     def body(carry, t):
         state, first_success = carry
-        action = jax.vmap(lambda o: spiral_action(env, o, t.astype(jnp.float32)))(state.obs)
+        action = jax.vmap(lambda o: spiral_action(env, o, t.astype(jnp.float32), pitch_mm))(
+            state.obs)
         state = jax.vmap(env.step)(state, action)
         success = state.info["success"] > 0
         first_success = jnp.where(success & (first_success == length), t + 1, first_success)
