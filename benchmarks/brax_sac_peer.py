@@ -30,7 +30,6 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.common import run_header, write_result
-from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl.config import preset
@@ -87,7 +86,7 @@ def main(argv=None) -> int:
 
     config = preset(args.preset)
     env = PegInHoleEnv(EnvConfig())
-    train_tasks = tasks_lib.training_tasks(env.config, config.num_train_tasks, config.seed)
+    train_tasks = config.training_tasks(env.config)
     device = jax.devices()[0].device_kind
     print(f"device {device}; ours: preset={args.preset}", flush=True)
 

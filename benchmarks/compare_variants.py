@@ -218,7 +218,7 @@ def main(argv=None) -> int:
         base = preset(args.preset, **overrides)
     except ValueError as err:
         parser.error(str(err))
-    train_tasks = tasks_lib.training_tasks(env_config, base.num_train_tasks, base.seed)
+    train_tasks = base.training_tasks(env_config)
     task_sets = {"training": train_tasks,
                  "test": tasks_lib.test_tasks(env_config, args.test_tasks, base.seed),
                  "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, base.seed)}

@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import run_header, write_result
-from mjx_pih import tasks as tasks_lib
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import SAC_FORMS, PearlConfig, preset
 from mjx_pih.pearl.train import make_trainer
@@ -49,7 +48,7 @@ def _setup(args):
 
         env = PegInHoleEnv(EnvConfig())
         base = preset(args.preset)
-        tasks = tasks_lib.training_tasks(env.config, base.num_train_tasks, base.seed)
+        tasks = base.training_tasks(env.config)
         steps = 100
     if args.iterations:
         base = dataclasses.replace(base, iterations=args.iterations)

@@ -71,7 +71,7 @@ def main(argv=None) -> int:
 
     t_start = time.perf_counter()
     env = PegInHoleEnv(EnvConfig())
-    train_tasks = tasks_lib.training_tasks(env.config, config.num_train_tasks, config.seed)
+    train_tasks = config.training_tasks(env.config)
     test_tasks = tasks_lib.test_tasks(env.config, args.test_tasks, config.seed)
     trainer = make_trainer(env, config, train_tasks)
     keys = jax.random.split(jax.random.PRNGKey(config.seed), args.seeds)

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     trainer = restored[0][0]
     params = jax.tree.map(lambda *xs: np.stack(xs), *[state.params for _, state in restored])
     task_sets = {
-        "training": tasks_lib.training_tasks(env_config, pearl.num_train_tasks, pearl.seed),
+        "training": pearl.training_tasks(env_config),
         "test": tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),
         "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, pearl.seed),
     }

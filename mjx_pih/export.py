@@ -70,19 +70,19 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
-    pearl = PearlConfig(**tuples(raw["pearl"]))
+    # Runs written before ``task_layout`` existed drew their training tasks i.i.d. uniform.
+    pearl = PearlConfig(**{"task_layout": "uniform", **tuples(raw["pearl"])})
     return pearl, EnvConfig.from_dict(raw["env"])
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):
     """Checkpoint of a training run → export directory."""
-    from mjx_pih import tasks as tasks_lib
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.pearl.loop import restore_params
 
     pearl, env_config = load_run_configs(run_dir)
     _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step)
-    train_tasks = tasks_lib.training_tasks(env_config, pearl.num_train_tasks, pearl.seed)
+    train_tasks = pearl.training_tasks(env_config)
     return export_params(state.params, pearl, env_config, out_dir, sensor,
                          extra={"run_dir": os.path.abspath(run_dir),
                                 "grad_steps": int(state.grad_steps)},

@@ -34,9 +34,43 @@ def _in_distribution(config: EnvConfig, n: int, seed: int, stream: int) -> np.nd
     return np.column_stack([xy, _yaw(config, rng, n)]).astype(np.float32)
 
 
-def training_tasks(config: EnvConfig, n: int, seed: int = 0) -> np.ndarray:
-    """``n`` training tasks, offsets uniform in [-δ, δ]² (δ = config.train_offset_mm)."""
-    return _in_distribution(config, _positive(n), seed, _TRAIN)
+def _stratified(config: EnvConfig, n: int, seed: int, stream: int) -> np.ndarray:
+    """``n`` offsets, one per cell of a near-square grid over [-δ, δ]², uniform in its cell.
+
+    The grid has ⌈√n⌉ columns and just enough rows; when it has spare cells, a random
+    subset of n cells is used. Yaw (orientation variant) is stratified the same way in n bins.
+    """
+    rng = _rng(seed, stream)
+    cols = int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / cols))
+    cells = rng.permutation(cols * rows)[:n]
+    unit = (np.column_stack([cells % cols, cells // cols]) + rng.uniform(0.0, 1.0, (n, 2)))
+    xy = (2.0 * unit / np.array([cols, rows]) - 1.0) * config.train_offset_mm * MM
+    yaw = np.zeros(n)
+    if config.orientation:
+        bins = (rng.permutation(n) + rng.uniform(0.0, 1.0, n)) / n
+        yaw = np.deg2rad((2.0 * bins - 1.0) * config.yaw_range_deg)
+    return np.column_stack([xy, yaw]).astype(np.float32)
+
+
+TASK_LAYOUTS = ("stratified", "uniform")
+
+
+def training_tasks(config: EnvConfig, n: int, seed: int = 0,
+                   layout: str = "stratified") -> np.ndarray:
+    """``n`` training tasks with offsets in [-δ, δ]² (δ = config.train_offset_mm).
+
+    ``layout="stratified"`` (default) puts one task in each cell of a grid over the square,
+    so that few tasks still cover it: 8 uniform draws can leave half of it empty, and test
+    holes there fail (``benchmarks/README.md``, deployment). Every task is still uniform
+    within its cell. ``"uniform"``: i.i.d. uniform draws (runs before this option existed).
+    """
+    n = _positive(n)
+    if layout == "stratified":
+        return _stratified(config, n, seed, _TRAIN)
+    if layout == "uniform":
+        return _in_distribution(config, n, seed, _TRAIN)
+    raise ValueError(f"unknown task layout {layout!r}; expected one of {TASK_LAYOUTS}")
 
 
 def test_tasks(config: EnvConfig, n: int, seed: int = 0) -> np.ndarray:

@@ -28,6 +28,47 @@ def test_builders_are_deterministic_and_in_range():
     assert sorted(set(radius.tolist())) == [10, 20, 30, 40]
 
 
+def test_stratified_training_tasks_cover_the_square():
+    cfg = EnvConfig()
+    # 9 tasks: exactly one in each cell of the 3 × 3 grid over [-4, 4]² mm.
+    xy = tasks_lib.training_tasks(cfg, 9, seed=5)[:, :2] / MM
+    cell = np.floor((xy + 4.0) / (8.0 / 3)).astype(int)
+    assert sorted(map(tuple, cell)) == [(i, j) for i in range(3) for j in range(3)]
+    # 8 tasks: 8 distinct cells of the 3 × 3 grid, so every half of the square has some.
+    xy = tasks_lib.training_tasks(cfg, 8, seed=0)[:, :2] / MM
+    cell = np.floor((xy + 4.0) / (8.0 / 3)).astype(int)
+    assert len(set(map(tuple, cell))) == 8 and np.all(np.abs(xy) <= 4.0)
+    for axis in (0, 1):
+        assert np.sum(xy[:, axis] < 0) >= 2 and np.sum(xy[:, axis] > 0) >= 2
+    # Yaw is stratified too: 4 tasks, one per 7.5° bin of ±15°.
+    yaw = np.rad2deg(tasks_lib.training_tasks(EnvConfig(variant="orientation"), 4)[:, 2])
+    assert sorted(np.floor((yaw + 15.0) / 7.5).astype(int)) == [0, 1, 2, 3]
+    uniform = tasks_lib.training_tasks(cfg, 8, seed=0, layout="uniform")
+    assert not np.allclose(uniform, tasks_lib.training_tasks(cfg, 8, seed=0))
+    with pytest.raises(ValueError, match="task layout"):
+        tasks_lib.training_tasks(cfg, 8, layout="grid")
+
+
+def test_run_configs_without_task_layout_load_as_uniform(tmp_path):
+    """Runs written before ``task_layout`` existed trained on uniform draws."""
+    import json
+
+    from mjx_pih.export import load_run_configs
+    from mjx_pih.pearl.config import PearlConfig
+
+    old = dataclasses.asdict(PearlConfig())
+    del old["task_layout"]
+    (tmp_path / "config.json").write_text(
+        json.dumps({"pearl": old, "env": dataclasses.asdict(EnvConfig())}))
+    pearl, env = load_run_configs(str(tmp_path))
+    assert pearl.task_layout == "uniform"
+    np.testing.assert_array_equal(
+        pearl.training_tasks(env), tasks_lib.training_tasks(env, pearl.num_train_tasks,
+                                                            layout="uniform"))
+    with pytest.raises(ValueError, match="task_layout"):
+        PearlConfig(task_layout="grid")
+
+
 def test_orientation_tasks_have_yaw_within_range():
     cfg = EnvConfig(variant="orientation")
     train = tasks_lib.training_tasks(cfg, 500)

@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
+from mjx_pih import tasks as tasks_lib
 from mjx_pih.pearl.context import VARIANTS
 
 MOTION_SOURCES = ("privileged", "camera")
@@ -44,6 +47,9 @@ class PearlConfig:
     """Hidden layers of encoder, policy and Q networks."""
     num_train_tasks: int = 16
     """Training tasks (hole offsets) meta-trained on."""
+    task_layout: str = "stratified"
+    """How the training offsets are drawn (``tasks.training_tasks``): 'stratified' (one per
+    cell of a grid over the square) or 'uniform' (i.i.d.; runs before this field existed)."""
     envs_per_task: int = 4
     """Parallel envs per training task during collection."""
     prior_episodes: int = 1
@@ -86,6 +92,9 @@ class PearlConfig:
         if self.motion_source not in MOTION_SOURCES:
             raise ValueError(f"motion_source must be one of {MOTION_SOURCES}, got "
                              f"{self.motion_source!r}")
+        if self.task_layout not in tasks_lib.TASK_LAYOUTS:
+            raise ValueError(f"task_layout must be one of {tasks_lib.TASK_LAYOUTS}, got "
+                             f"{self.task_layout!r}")
         if self.sac_form not in SAC_FORMS:
             raise ValueError(f"sac_form must be one of {SAC_FORMS}, got {self.sac_form!r}")
         for name in ("latent_size", "num_train_tasks", "envs_per_task", "grad_steps",
@@ -102,6 +111,11 @@ class PearlConfig:
             raise ValueError("gamma must be in (0, 1) and tau in (0, 1]")
         if self.learning_rate <= 0 or self.kl_weight < 0 or self.reward_scale <= 0:
             raise ValueError("learning_rate and reward_scale must be > 0, kl_weight >= 0")
+
+    def training_tasks(self, env_config) -> np.ndarray:
+        """This run's training task set (``tasks.training_tasks``) for ``env_config``."""
+        return tasks_lib.training_tasks(env_config, self.num_train_tasks, self.seed,
+                                        self.task_layout)
 
 
 PRESETS = {

@@ -70,7 +70,7 @@ def _evaluate(trainer, params, tasks, key, options):
 
 def default_task_sets(env, config: PearlConfig, num_test_tasks: int):
     """Training and in-distribution test tasks of the peg-in-hole env for ``config.seed``."""
-    return (tasks_lib.training_tasks(env.config, config.num_train_tasks, config.seed),
+    return (config.training_tasks(env.config),
             tasks_lib.test_tasks(env.config, num_test_tasks, config.seed))
 
 
