@@ -148,8 +148,13 @@ class EnvConfig:
     """MuJoCo contact solref (time constant s, damping ratio)."""
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.00005)
     """MuJoCo contact solimp (dmin, dmax, width m)."""
-    solver_iterations: int = 4
-    """Newton solver iterations per physics step."""
+    solver_iterations: int = 8
+    """Newton solver iterations per physics step.
+
+    4 did not converge on wall contacts inside the hole: pushed sideways there, the peg was
+    ejected (in a probe of 256 envs × 40 steps of noisy insertions, 0.9 % of steps moved the
+    peg more than 3 mm, up to 77 mm, and 15 % of insertions were lost). 6 and 10 showed none
+    (tests/test_env.py holds the probe's in-hole part); 8 leaves margin."""
     ls_iterations: int = 6
     """Line-search iterations per solver iteration."""
     ft_noise_std: tuple[float, float] = (0.05, 0.002)

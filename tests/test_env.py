@@ -97,6 +97,29 @@ def test_wall_blocks_sideways_inside_hole(fns, pressed):
     np.testing.assert_allclose(x[~INSERTS], 2.0, atol=0.1)
 
 
+def test_peg_in_hole_stays_between_the_walls_under_random_pushes(env):
+    """Inside the hole, random sideways pushes never throw the peg out of it.
+
+    With 4 Newton iterations per physics step the solver did not converge on these
+    wall contacts and ejected the peg (up to 133 mm in one step, in this very probe)."""
+    reset, step = jax.jit(jax.vmap(env.reset_task)), jax.jit(jax.vmap(env.step))
+    rng = np.random.default_rng(0)
+    n = 32
+    tasks = _tasks(rng.uniform(-0.3, 0.3, (n, 2)) * MM)  # within clearance: the peg goes in
+    state = reset(jax.random.split(jax.random.PRNGKey(0), n), tasks)
+    for _ in range(6):  # 10 mm start height: 5 steps to the surface, 1 into the hole
+        state = step(state, jnp.tile(jnp.asarray([DOWN]), (n, 1)))
+    assert np.all(np.asarray(state.obs[:, 2]) < -1 * MM)
+    for _ in range(15):
+        action = np.column_stack([rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.2, 0.0, n)])
+        nxt = step(state, jnp.asarray(action, jnp.float32))
+        moved = np.abs(np.asarray(nxt.obs - state.obs)) / MM
+        off_axis = np.abs(np.asarray(nxt.obs[:, :2] - tasks[:, :2])) / MM
+        assert moved.max() <= env.config.max_step_mm + 0.05, moved.max()
+        assert off_axis.max() <= env.config.clearance_mm + 0.05, off_axis.max()
+        state = nxt
+
+
 def test_free_space_settles_and_reads_no_force(fns):
     state = _run(fns, _tasks(SCENARIOS), [(1.0, -0.5, -0.25)])
     moved = np.asarray(state.obs) / MM - np.array([0.0, 0.0, 10.0])
