@@ -1,0 +1,143 @@
+"""Where the critic's Bellman error sits: train PEARL briefly, then bucket per-transition errors.
+
+Trains one seed at a preset, then scores every transition in the replay buffer with the
+trained twin Q against its soft Bellman target (z = each task's posterior mean from its
+encoder buffer), and splits the error by where the transition happened: episode end, peg
+in the hole, on the plate near / far from the hole, above the plate. The largest errors
+are listed with their poses; an impossible jump (a move longer than one action allows)
+points at the physics, not the learner. This found the 4-iteration solver's ejections
+(``EnvConfig.solver_iterations``).
+
+  python -m benchmarks.bellman_errors --iterations 40 --out benchmarks/results/bellman.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import run_header, write_result
+from mjx_pih.env import PegInHoleEnv
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.pearl import buffers
+from mjx_pih.pearl.config import preset
+from mjx_pih.pearl.context import context_features, reward_signal
+from mjx_pih.pearl.networks import sample_action
+from mjx_pih.pearl.posterior import product_of_gaussians
+from mjx_pih.pearl.train import make_trainer
+
+MM = 1e-3
+
+
+def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
+    """Per-transition squared Bellman error (mean over the twin Q) and the poses, (tasks, n)."""
+    config, networks, scales = trainer.config, trainer.networks, trainer.scales
+    ctx = buffers.sample(state.encoder_buffer, jax.random.PRNGKey(1),
+                         jnp.arange(tasks.shape[0]), config.context_batch)
+    mean, var = networks.encoder.apply(
+        state.params["encoder"],
+        context_features(config.variant, ctx, scales["obs"], scales["signal"]))
+    z = product_of_gaussians(mean, var).mean
+    n = int(state.rl_buffer.size)
+    data = jax.tree.map(lambda x: x[:, :n], state.rl_buffer.data)
+    obs, next_obs = data.obs * scales["obs"], data.next_obs * scales["obs"]
+    reward = reward_signal(config.variant, data) * scales["reward"]
+    z = jnp.repeat(z[:, None], n, axis=1)
+    q = networks.q.apply(state.params["q"], obs, data.action, z)
+    if config.sac_form == "v_network":
+        soft_next = networks.v.apply(state.target_v, next_obs, z)
+    else:
+        mu, log_std = networks.policy.apply(state.params["policy"], next_obs, z)
+        next_action, log_prob = sample_action(jax.random.PRNGKey(2), mu, log_std)
+        soft_next = (jnp.min(networks.q.apply(state.target_q, next_obs, next_action, z), -1)
+                     - jnp.exp(state.log_alpha) * log_prob)
+    target = reward + config.gamma * (1.0 - data.done) * soft_next
+    return {"error": np.asarray(jnp.mean((q - target[..., None]) ** 2, axis=-1)),
+            "q": np.asarray(jnp.mean(q, -1)), "target": np.asarray(target),
+            "obs": np.asarray(data.obs), "next_obs": np.asarray(data.next_obs),
+            "done": np.asarray(data.done)}
+
+
+def buckets(e: dict, tasks: np.ndarray, max_step_mm: float) -> dict:
+    err = e["error"]
+    dxy = np.linalg.norm(e["obs"][..., :2] - tasks[:, None, :2], axis=-1) / MM
+    z, z_next = e["obs"][..., 2] / MM, e["next_obs"][..., 2] / MM
+    jump = np.abs(e["next_obs"] - e["obs"]).max(-1) / MM
+    masks = {
+        "episode end (success)": e["done"] > 0,
+        "ends in the hole, not done": (z_next < -0.3) & (e["done"] == 0),
+        "on the plate, < 1 mm off the hole": (np.abs(z) < 0.3) & (dxy < 1),
+        "on the plate, >= 1 mm off": (np.abs(z) < 0.3) & (dxy >= 1),
+        "above the plate": z > 0.3,
+        f"impossible jump (> {max_step_mm + 1:g} mm)": jump > max_step_mm + 1,
+    }
+    out = {}
+    for name, mask in masks.items():
+        out[name] = {"fraction": float(mask.mean()),
+                     "mean_error": float(err[mask].mean()) if mask.any() else None,
+                     "share_of_error": float(err[mask].sum() / err.sum())}
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="smoke")
+    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--solver-iterations", type=int, default=None,
+                        help="override EnvConfig.solver_iterations")
+    parser.add_argument("--top", type=int, default=10, help="largest errors to list")
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--out", default="benchmarks/results/bellman_errors.json")
+    args = parser.parse_args(argv)
+    if args.iterations < 1 or args.top < 0:
+        parser.error("--iterations must be >= 1 and --top >= 0")
+    env_config = EnvConfig()
+    if args.solver_iterations is not None:
+        env_config = dataclasses.replace(env_config, solver_iterations=args.solver_iterations)
+    config = preset(args.preset, iterations=args.iterations)
+    env = PegInHoleEnv(env_config)
+    tasks = config.training_tasks(env_config)
+    trainer = make_trainer(env, config, tasks)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed))
+    iteration = jax.jit(trainer.iteration)
+    trace = []
+    for i in range(args.iterations):
+        state, metrics = iteration(state)
+        trace.append(float(metrics["critic_loss"]))
+        if (i + 1) % 10 == 0 or i + 1 == args.iterations:
+            print(f"iter {i + 1}/{args.iterations}: critic {trace[-1]:.3f}", flush=True)
+    e = transition_errors(trainer, state, jnp.asarray(tasks))
+    table = buckets(e, np.asarray(tasks), env_config.max_step_mm)
+    n = e["error"].shape[1]
+    top = []
+    for flat in np.argsort(e["error"].ravel())[::-1][:args.top]:
+        t, j = divmod(int(flat), n)
+        top.append({"error": float(e["error"][t, j]), "hole_mm": (tasks[t, :2] / MM).tolist(),
+                    "obs_mm": (e["obs"][t, j] / MM).tolist(),
+                    "next_obs_mm": (e["next_obs"][t, j] / MM).tolist(),
+                    "done": float(e["done"][t, j]), "q": float(e["q"][t, j]),
+                    "target": float(e["target"][t, j])})
+    for name, row in table.items():
+        print(f"{name:36s} {row['fraction']:6.1%} of transitions, "
+              f"{row['share_of_error']:6.1%} of the error")
+    result = {
+        **run_header("bellman_errors", "benchmarks.bellman_errors", argv, args.commit),
+        "preset": args.preset, "iterations": args.iterations,
+        "solver_iterations": env_config.solver_iterations,
+        "pearl_config": dataclasses.asdict(config),
+        "transitions": int(e["error"].size),
+        "mean_error": float(e["error"].mean()), "max_error": float(e["error"].max()),
+        "critic_loss_trace": trace, "buckets": table, "largest": top,
+    }
+    write_result(args.out, result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
