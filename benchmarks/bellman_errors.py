@@ -3,7 +3,8 @@
 Trains one seed at a preset, then scores every transition in the replay buffer with the
 trained twin Q against its soft Bellman target (z = each task's posterior mean from its
 encoder buffer), and splits the error by where the transition happened: episode end, peg
-in the hole, on the plate near / far from the hole, above the plate. The largest errors
+in the hole, on the plate near / far from the hole, above the plate (buckets may overlap,
+so their shares need not sum to 1). The largest errors
 are listed with their poses; an impossible jump (a move longer than one action allows)
 points at the physics, not the learner. This found the 4-iteration solver's ejections
 (``EnvConfig.solver_iterations``).
