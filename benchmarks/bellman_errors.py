@@ -29,7 +29,7 @@ from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl import buffers
 from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.context import context_features, reward_signal
-from mjx_pih.pearl.networks import sample_action
+from mjx_pih.pearl.losses import make_losses
 from mjx_pih.pearl.posterior import product_of_gaussians
 from mjx_pih.pearl.train import make_trainer
 
@@ -51,14 +51,13 @@ def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
     reward = reward_signal(config.variant, data) * scales["reward"]
     z = jnp.repeat(z[:, None], n, axis=1)
     q = networks.q.apply(state.params["q"], obs, data.action, z)
-    if config.sac_form == "v_network":
-        soft_next = networks.v.apply(state.target_v, next_obs, z)
-    else:
-        mu, log_std = networks.policy.apply(state.params["policy"], next_obs, z)
-        next_action, log_prob = sample_action(jax.random.PRNGKey(2), mu, log_std)
-        soft_next = (jnp.min(networks.q.apply(state.target_q, next_obs, next_action, z), -1)
-                     - jnp.exp(state.log_alpha) * log_prob)
-    target = reward + config.gamma * (1.0 - data.done) * soft_next
+    bellman_target = make_losses(
+        networks, config.gamma, config.kl_weight, target_entropy=-float(data.action.shape[-1]),
+        use_context=config.use_context, sac_form=config.sac_form)[-1]
+    scaled = data._replace(obs=obs, next_obs=next_obs, reward=reward)
+    target = bellman_target(state.target_v if config.sac_form == "v_network" else state.target_q,
+                            state.params["policy"], state.log_alpha, scaled, z,
+                            jax.random.PRNGKey(2))
     return {"error": np.asarray(jnp.mean((q - target[..., None]) ** 2, axis=-1)),
             "q": np.asarray(jnp.mean(q, -1)), "target": np.asarray(target),
             "obs": np.asarray(data.obs), "next_obs": np.asarray(data.next_obs),

@@ -31,10 +31,13 @@ CHECKPOINTS = (50, 100, 150)
 OOD_MM = (5.0, 8.0)  # OOD offsets per axis, as the evaluation suite's default
 
 
-def success_curve(env: PegInHoleEnv, tasks: np.ndarray, pitch_mm: float, seed: int) -> dict:
-    """Success within each checkpoint number of steps, and the median steps of successes."""
-    rollout = jax.jit(lambda t, k: spiral_search(env, t, k, pitch_mm))
-    stats = rollout(jnp.asarray(tasks, jnp.float32), jax.random.PRNGKey(seed))
+def success_curve(env: PegInHoleEnv, rollout, tasks: np.ndarray, pitch_mm: float,
+                  seed: int) -> dict:
+    """Success within each checkpoint number of steps, and the median steps of successes.
+
+    ``rollout(tasks, key, pitch_mm)``: the jitted spiral search, compiled once for all."""
+    stats = rollout(jnp.asarray(tasks, jnp.float32), jax.random.PRNGKey(seed),
+                    jnp.float32(pitch_mm))
     steps = np.asarray(stats.steps_to_success)
     done = np.asarray(stats.success) > 0
     return {
@@ -62,10 +65,11 @@ def main(argv=None) -> int:
     env = PegInHoleEnv(config)
     sets = {"test": tasks_lib.test_tasks(config, args.holes, args.seed),
             "ood": tasks_lib.ood_tasks(config, args.holes, args.seed, *OOD_MM)}
+    rollout = jax.jit(lambda t, k, p: spiral_search(env, t, k, p))  # pitch traced
     results, t0 = {}, time.perf_counter()
     for pitch in args.pitches:
         for name, tasks in sets.items():
-            curve = success_curve(env, tasks, pitch, args.seed)
+            curve = success_curve(env, rollout, tasks, pitch, args.seed)
             results.setdefault(f"{pitch:g}", {})[name] = curve
             print(f"pitch {pitch:g} mm, {name}: " + ", ".join(
                 f"{v:.0%} within {k}" for k, v in curve["success_within"].items()), flush=True)

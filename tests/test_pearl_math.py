@@ -123,7 +123,7 @@ def _norm(tree):
 
 
 def test_encoder_gradient_only_from_critic_and_kl(setup):
-    _nets, params, (posterior, critic_loss, actor_loss, alpha_loss, _), t, context = setup
+    _nets, params, (posterior, critic_loss, actor_loss, alpha_loss, _, _), t, context = setup
     key = jax.random.PRNGKey(1)
 
     def critic(enc):
@@ -154,7 +154,7 @@ def test_v_network_form_routes_gradients():
     """oyster's form: the Q target comes from the target V; V's loss trains V only."""
     nets = make_networks(latent_size=2, action_size=3)
     params = nets.init(jax.random.PRNGKey(0), 3, 3, 10, value=True)
-    posterior, critic_loss, _, _, value_loss = make_losses(
+    posterior, critic_loss, _, _, value_loss, _ = make_losses(
         nets, gamma=0.99, kl_weight=0.1, target_entropy=-3.0, sac_form="v_network")
     t = _transitions()
     context = context_features("MP", t, 1.0, 1.0)

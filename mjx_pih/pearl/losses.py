@@ -21,7 +21,7 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
 
     With ``use_context=False`` the posterior is a point mass at z = 0 (plain SAC). With
     ``sac_form="v_network"`` the critic's target is r + γ V̄(o′, z) and ``value_loss`` trains V.
-    Returns (posterior, critic_loss, actor_loss, alpha_loss, value_loss)."""
+    Returns (posterior, critic_loss, actor_loss, alpha_loss, value_loss, bellman_target)."""
 
     def posterior(encoder_params, context: jax.Array) -> Gaussian:
         """(tasks, n, feat) context → per-task posterior (tasks, latent)."""
@@ -30,6 +30,21 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
             return Gaussian(jnp.zeros(shape), jnp.zeros(shape))
         mean, var = networks.encoder.apply(encoder_params, context)
         return product_of_gaussians(mean, var)
+
+    def bellman_target(target, policy_params, log_alpha, batch, z_batch, key):
+        """Per-transition soft target r + γ (1 − done) V̄(o′, z), held fixed (stop-gradient).
+
+        ``target``: the target V (V-network form) or target twin Q parameters; z_batch
+        (tasks, batch, latent)."""
+        z_next = jax.lax.stop_gradient(z_batch)
+        if sac_form == "v_network":  # target: the target V network
+            soft_next = networks.v.apply(target, batch.next_obs, z_next)
+        else:  # target: the target twin Q networks, with the policy's next action
+            mean, log_std = networks.policy.apply(policy_params, batch.next_obs, z_next)
+            next_action, next_log_prob = sample_action(key, mean, log_std)
+            next_q = networks.q.apply(target, batch.next_obs, next_action, z_next)
+            soft_next = jnp.min(next_q, axis=-1) - jnp.exp(log_alpha) * next_log_prob
+        return jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.done) * soft_next)
 
     def critic_loss(encoder_and_q, target, policy_params, log_alpha, context, batch, key):
         """Soft Bellman error of Q₁, Q₂ (grads into Q and encoder) + kl_weight · Σ KL.
@@ -45,15 +60,7 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         n = batch.obs.shape[1]
         z_batch = jnp.repeat(z[:, None], n, axis=1)
         q = networks.q.apply(encoder_and_q["q"], batch.obs, batch.action, z_batch)
-        z_next = jax.lax.stop_gradient(z_batch)
-        if sac_form == "v_network":  # target: the target V network
-            soft_next = networks.v.apply(target, batch.next_obs, z_next)
-        else:  # target: the target twin Q networks, with the policy's next action
-            mean, log_std = networks.policy.apply(policy_params, batch.next_obs, z_next)
-            next_action, next_log_prob = sample_action(k_next, mean, log_std)
-            next_q = networks.q.apply(target, batch.next_obs, next_action, z_next)
-            soft_next = jnp.min(next_q, axis=-1) - jnp.exp(log_alpha) * next_log_prob
-        target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.done) * soft_next)
+        target = bellman_target(target, policy_params, log_alpha, batch, z_batch, k_next)
         bellman = jnp.mean(jnp.sum((q - target[..., None]) ** 2, axis=-1)) * 0.5
         kl = jnp.sum(kl_to_prior(post)) if use_context else jnp.zeros(())
         loss = bellman + kl_weight * kl
@@ -89,4 +96,4 @@ def make_losses(networks: PearlNetworks, gamma: float, kl_weight: float,
         loss = 0.5 * jnp.mean((v - target) ** 2)
         return loss, {"value_loss": loss}
 
-    return posterior, critic_loss, actor_loss, alpha_loss, value_loss
+    return posterior, critic_loss, actor_loss, alpha_loss, value_loss, bellman_target
