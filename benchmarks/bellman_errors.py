@@ -51,8 +51,9 @@ def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
     reward = reward_signal(config.variant, data) * scales["reward"]
     z = jnp.repeat(z[:, None], n, axis=1)
     q = networks.q.apply(state.params["q"], obs, data.action, z)
+    target_entropy = config.target_entropy_per_dim * data.action.shape[-1]
     bellman_target = make_losses(
-        networks, config.gamma, config.kl_weight, target_entropy=-float(data.action.shape[-1]),
+        networks, config.gamma, config.kl_weight, target_entropy=target_entropy,
         use_context=config.use_context, sac_form=config.sac_form)[-1]
     scaled = data._replace(obs=obs, next_obs=next_obs, reward=reward)
     target = bellman_target(state.target_v if config.sac_form == "v_network" else state.target_q,

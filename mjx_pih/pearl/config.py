@@ -72,6 +72,8 @@ class PearlConfig:
     """Discount."""
     tau: float = 0.005
     """Polyak rate of the target Q networks."""
+    target_entropy_per_dim: float = -1.0
+    """SAC's temperature target: entropy target = this × action size (−1: the usual −dim A)."""
     kl_weight: float = 0.001
     """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1).
 

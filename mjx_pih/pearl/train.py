@@ -84,8 +84,9 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     networks = make_networks(config.latent_size, action_size, config.hidden)
     feat = context_size(obs_size, action_size)
     value_form = config.sac_form == "v_network"
+    target_entropy = config.target_entropy_per_dim * action_size
     posterior_fn, critic_loss, actor_loss, alpha_loss, value_loss, _ = make_losses(
-        networks, config.gamma, config.kl_weight, target_entropy=-float(action_size),
+        networks, config.gamma, config.kl_weight, target_entropy=target_entropy,
         use_context=config.use_context, sac_form=config.sac_form)
     optimizer = optax.adam(config.learning_rate)
     envs = num_tasks * config.envs_per_task
