@@ -70,8 +70,10 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
-    # Runs written before ``task_layout`` existed drew their training tasks i.i.d. uniform.
-    pearl = PearlConfig(**{"task_layout": "uniform", **tuples(raw["pearl"])})
+    # Runs written before these fields existed drew their training tasks i.i.d. uniform and
+    # aimed α at an entropy of −dim A.
+    older = {"task_layout": "uniform", "target_entropy_per_dim": -1.0}
+    pearl = PearlConfig(**{**older, **tuples(raw["pearl"])})
     return pearl, EnvConfig.from_dict(raw["env"])
 
 

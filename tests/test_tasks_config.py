@@ -49,19 +49,22 @@ def test_stratified_training_tasks_cover_the_square():
         tasks_lib.training_tasks(cfg, 8, layout="grid")
 
 
-def test_run_configs_without_task_layout_load_as_uniform(tmp_path):
-    """Runs written before ``task_layout`` existed trained on uniform draws."""
+def test_run_configs_without_new_fields_load_as_they_trained(tmp_path):
+    """Runs written before ``task_layout`` / ``target_entropy_per_dim`` existed trained on
+    uniform draws with an entropy target of −dim A."""
     import json
 
     from mjx_pih.export import load_run_configs
     from mjx_pih.pearl.config import PearlConfig
 
     old = dataclasses.asdict(PearlConfig())
-    del old["task_layout"]
+    del old["task_layout"], old["target_entropy_per_dim"]
     (tmp_path / "config.json").write_text(
         json.dumps({"pearl": old, "env": dataclasses.asdict(EnvConfig())}))
     pearl, env = load_run_configs(str(tmp_path))
     assert pearl.task_layout == "uniform"
+    assert pearl.target_entropy_per_dim == -1.0  # their α aimed at −dim A
+    assert PearlConfig().target_entropy_per_dim == -0.5
     np.testing.assert_array_equal(
         pearl.training_tasks(env), tasks_lib.training_tasks(env, pearl.num_train_tasks,
                                                             layout="uniform"))

@@ -72,8 +72,13 @@ class PearlConfig:
     """Discount."""
     tau: float = 0.005
     """Polyak rate of the target Q networks."""
-    target_entropy_per_dim: float = -1.0
-    """SAC's temperature target: entropy target = this × action size (−1: the usual −dim A)."""
+    target_entropy_per_dim: float = -0.5
+    """SAC's temperature target: entropy target = this × action size (−1: the usual −dim A).
+
+    Measured on CPSH (CPU, smoke sizes, 100 iterations, one seed each, benchmarks/results/
+    train_pearl_mp_cpu_100it_{solver8,entropy05}.json): with −1, α decays to ~0.05 and
+    success within 100 steps falls from 85 % (iterations 50–75) to 35 % / 37.5 % (train /
+    test) at 100; with −0.5, α settles at ~0.1 and the run ends at 92.5 % / 77.5 %."""
     kl_weight: float = 0.001
     """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1).
 
