@@ -27,6 +27,8 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--privileged-m", action="store_true",
+                        help="diagnosis: m from the true hole instead of the camera")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/deploy_sim.json")
     args = parser.parse_args(argv)
@@ -36,7 +38,8 @@ def main(argv=None) -> int:
             path = os.path.join(tmp, f"{which}.json")
             rc = cli.main([args.export_dir, "--tasks", which, "--episodes", str(args.episodes),
                            "--steps", str(args.steps), "--mode", args.mode,
-                           "--seed", str(args.seed), "--quiet", "--out", path])
+                           "--seed", str(args.seed), "--quiet", "--out", path]
+                          + (["--privileged-m"] if args.privileged_m else []))
             if rc != 0:
                 return rc
             with open(path) as f:
@@ -48,6 +51,7 @@ def main(argv=None) -> int:
         "export_manifest": {k: manifest.get(k) for k in
                             ("variant", "sensor", "latent_size", "pearl_config", "commit",
                              "train_success", "test_success")},
+        "motion": "privileged" if args.privileged_m else "camera",
         "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
         "summaries": summaries,
     }

@@ -118,6 +118,43 @@ def test_image_m_signs_agree_with_privileged(robot):
     assert agree / covered >= 0.95, (agree, covered)
 
 
+def test_privileged_m_matches_the_training_env(robot):
+    """``--privileged-m`` feeds what a privileged-m agent saw in training: the JAX terms with
+    the env's hole point (the floor below the true offset)."""
+    rng = np.random.default_rng(9)
+    task = np.array([1.5 * MM, -2.5 * MM, 0.0])
+    robot.reset(task)
+    hole = np.array([task[0], task[1], -ENV.hole_depth_mm * MM])
+    for _ in range(20):
+        before = rng.uniform(-6, 6, 3) * MM
+        after = before + rng.uniform(-2, 2, 3) * MM
+        np.testing.assert_allclose(robot.privileged_motion_terms(before, after),
+                                   np.asarray(motion_to_hole_axes(before, after, hole)),
+                                   atol=1e-7)
+    # hand-computed: x towards the hole (+1 mm), y away (−1 mm), z down towards the floor
+    terms = robot.privileged_motion_terms([0.0, 0.0, 5 * MM], [1 * MM, 1 * MM, 3 * MM])
+    np.testing.assert_allclose(terms, [1 * MM, -1 * MM, 2 * MM], atol=1e-12)
+
+
+def test_privileged_m_needs_a_simulated_robot(exported, robot):
+    policy = PearlPolicy.load(exported)
+    manifest = policy.manifest
+    setup = setup_from_manifest(manifest)
+
+    class NoTruth:  # a robot without ground truth, as a real one
+        def __getattr__(self, name):
+            if name == "privileged_motion_terms":
+                raise AttributeError(name)
+            return getattr(robot, name)
+
+    safe = SafeRobot(NoTruth(), manifest["step_bound"], manifest["workspace_low"],
+                     manifest["workspace_high"])
+    with pytest.raises(ValueError, match="simulated robot"):
+        run_trial(policy, safe, setup, "single", 3, motion="privileged")
+    with pytest.raises(ValueError, match="motion must be"):
+        run_trial(policy, safe, setup, "single", 3, motion="oracle")
+
+
 def test_camera_m_hand_computed():
     d = vision.Detection
     before = d(np.array([100.0, 100.0]), np.array([130.0, 80.0]), 0.0, 0.0, True, np.zeros((0, 2)))

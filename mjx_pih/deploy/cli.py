@@ -54,6 +54,8 @@ def main(argv=None) -> int:
     parser.add_argument("--force-limit", type=float, default=30.0, help="N")
     parser.add_argument("--frames", default=None, help="save annotated frames into DIR")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
+    parser.add_argument("--privileged-m", action="store_true",
+                        help="diagnosis: feed m from the simulator's true hole, not the camera")
     parser.add_argument("--out", default=None, help="write the summary JSON here")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
@@ -109,7 +111,8 @@ def main(argv=None) -> int:
 
         try:
             result = run_trial(policy, safe, setup, args.mode, args.steps,
-                               seed=args.seed * 1000 + episode, on_step=on_step)
+                               seed=args.seed * 1000 + episode, on_step=on_step,
+                               motion="privileged" if args.privileged_m else "camera")
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
             result, stop = TrialResult(False, args.steps, 0, 0.0, 0.0, 0.0), str(err)
@@ -127,6 +130,7 @@ def main(argv=None) -> int:
         "export_dir": os.path.abspath(args.export_dir),
         "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
+        "motion": "privileged" if args.privileged_m else "camera",
         "success_rate": float(success.mean()),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
         "detected_fraction": float(np.mean([r.detected for r in results])),

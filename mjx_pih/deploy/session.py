@@ -79,9 +79,17 @@ def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) ->
 
 def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str,
               max_steps: int, seed: int = 0,
-              on_step: Callable[[int, dict], None] | None = None) -> TrialResult:
-    """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames)."""
+              on_step: Callable[[int, dict], None] | None = None,
+              motion: str = "camera") -> TrialResult:
+    """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames).
+
+    ``motion="privileged"`` (simulated robots only, for diagnosis) feeds the agent m from the
+    robot's true hole instead of camera m; detections are still made and counted."""
     robot = safe.robot
+    if motion not in ("camera", "privileged"):
+        raise ValueError(f"motion must be 'camera' or 'privileged', got {motion!r}")
+    if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
     adapter = Adapter(policy, mode, seed=seed)
     runner_s = vision_s = 0.0
     detected = 0
@@ -101,8 +109,11 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         t0 = time.perf_counter()
         det_next = vision.detect(image, nxt[2])
         vision_s += time.perf_counter() - t0
-        m = float(camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
-                                      setup.yaw_scale).sum())
+        if motion == "privileged":
+            m = float(robot.privileged_motion_terms(pose, nxt).sum())
+        else:
+            m = float(camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
+                                          setup.yaw_scale).sum())
         detected += int(det.valid and det_next.valid)
         in_episode += 1
         success = bool(nxt[2] <= -setup.success_depth)

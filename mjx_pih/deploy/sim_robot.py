@@ -23,6 +23,7 @@ if not os.environ.get("DISPLAY"):
 import mujoco
 import numpy as np
 
+from mjx_pih.deploy.camera_m import wrap_square
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.scene import cpsh_model
 
@@ -176,3 +177,20 @@ class SimRobot:
 
     def hole_top_world(self) -> np.ndarray:
         return np.array([self.task[0], self.task[1], 0.0])
+
+    def privileged_motion_terms(self, pose_before, pose_after) -> np.ndarray:
+        """Per-axis privileged m of one move, from the true hole (diagnosis only).
+
+        NumPy twin of ``mjx_pih.motion.motion_to_hole_axes`` with the env's hole point (the
+        hole floor below the true offset): what a privileged-m agent saw in training. Used
+        by ``mjx-pih-deploy --privileged-m`` to tell agent failures from camera-m failures."""
+        before = np.asarray(pose_before, np.float64)
+        after = np.asarray(pose_after, np.float64)
+        hole = np.array([self.task[0], self.task[1], -self.config.hole_depth_mm * MM])
+        closer = np.sign(np.abs(before[:3] - hole) - np.abs(after[:3] - hole))
+        terms = list(closer * np.abs(after[:3] - before[:3]))
+        if before.shape[0] == 4:
+            err_b, err_a = (wrap_square(y - self.task[2]) for y in (before[3], after[3]))
+            turned = abs(wrap_square(after[3] - before[3])) * self.config.yaw_motion_scale
+            terms.append(np.sign(abs(err_b) - abs(err_a)) * turned)
+        return np.asarray(terms)
