@@ -29,7 +29,6 @@ from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl import buffers
 from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.context import context_features, reward_signal
-from mjx_pih.pearl.losses import make_losses
 from mjx_pih.pearl.posterior import product_of_gaussians
 from mjx_pih.pearl.train import make_trainer
 
@@ -51,12 +50,8 @@ def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
     reward = reward_signal(config.variant, data) * scales["reward"]
     z = jnp.repeat(z[:, None], n, axis=1)
     q = networks.q.apply(state.params["q"], obs, data.action, z)
-    target_entropy = config.target_entropy_per_dim * data.action.shape[-1]
-    bellman_target = make_losses(
-        networks, config.gamma, config.kl_weight, target_entropy=target_entropy,
-        use_context=config.use_context, sac_form=config.sac_form)[-1]
     scaled = data._replace(obs=obs, next_obs=next_obs, reward=reward)
-    target = bellman_target(state.target_v if config.sac_form == "v_network" else state.target_q,
+    target = trainer.bellman_target(state.target_v if config.sac_form == "v_network" else state.target_q,
                             state.params["policy"], state.log_alpha, scaled, z,
                             jax.random.PRNGKey(2))
     return {"error": np.asarray(jnp.mean((q - target[..., None]) ** 2, axis=-1)),

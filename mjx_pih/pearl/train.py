@@ -47,6 +47,7 @@ class Trainer(NamedTuple):
     scales: dict[str, float]
     config: PearlConfig
     env: Any
+    bellman_target: Any  # the critic's soft Bellman target (losses.make_losses), for analysis
 
 
 def task_mesh(devices=None) -> jax.sharding.Mesh:
@@ -85,7 +86,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     feat = context_size(obs_size, action_size)
     value_form = config.sac_form == "v_network"
     target_entropy = config.target_entropy_per_dim * action_size
-    posterior_fn, critic_loss, actor_loss, alpha_loss, value_loss, _ = make_losses(
+    posterior_fn, critic_loss, actor_loss, alpha_loss, value_loss, bellman_target = make_losses(
         networks, config.gamma, config.kl_weight, target_entropy=target_entropy,
         use_context=config.use_context, sac_form=config.sac_form)
     optimizer = optax.adam(config.learning_rate)
@@ -217,7 +218,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         metrics.update(jax.tree.map(jnp.mean, sgd_metrics))
         return state, metrics
 
-    return Trainer(init, iteration, networks, scales, config, env)
+    return Trainer(init, iteration, networks, scales, config, env, bellman_target)
 
 
 def place(state: TrainingState, mesh) -> TrainingState:
