@@ -12,6 +12,7 @@ import pytest
 
 from mjx_pih.deploy import vision
 from mjx_pih.deploy.camera_m import camera_motion_terms
+from mjx_pih.deploy.m_agreement import MotionAgreement
 from mjx_pih.deploy.robot import SafeRobot
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.session import check_deployable, return_to_start, run_trial, setup_from_manifest
@@ -151,6 +152,7 @@ def test_privileged_m_needs_a_simulated_robot(exported, robot):
                      manifest["workspace_high"])
     with pytest.raises(ValueError, match="simulated robot"):
         run_trial(policy, safe, setup, "single", 3, motion="privileged")
+    assert run_trial(policy, safe, setup, "single", 2).m_agreement is None
     with pytest.raises(ValueError, match="motion must be"):
         run_trial(policy, safe, setup, "single", 3, motion="oracle")
 
@@ -164,6 +166,32 @@ def test_camera_m_hand_computed():
     hidden = after._replace(valid=False)
     terms = camera_motion_terms(before, hidden, [0, 0, 5e-3], [1e-3, -2e-3, 7e-3], -10e-3)
     np.testing.assert_allclose(terms, [0.0, 0.0, -2e-3])
+
+
+def test_m_agreement_hand_computed():
+    agreement = MotionAgreement(threshold=0.5 * MM)
+    # detected: x a large move, signs agree; y a small move, signs disagree
+    agreement.add([1 * MM, -0.2 * MM, 1 * MM], [1 * MM, 0.2 * MM, 1 * MM], True)
+    # missed: camera writes 0 horizontally; privileged x was -1 mm, y +0.3 mm
+    agreement.add([0.0, 0.0, -1 * MM], [-1 * MM, 0.3 * MM, -1 * MM], False)
+    first = agreement.summary()
+    x, y = first["axes"]["x"], first["axes"]["y"]
+    assert x["large"] == {"steps": 1, "sign_agreement": 1.0, "mean_abs_error_mm": 0.0}
+    assert y["small"]["steps"] == 1 and y["small"]["sign_agreement"] == 0.0
+    assert y["small"]["mean_abs_error_mm"] == pytest.approx(0.4)
+    assert x["missed"]["sign_agreement"] == 0.0 and x["small"]["steps"] == 0
+    assert x["small"]["sign_agreement"] is None
+    # summed m: 1.8 vs 2.2 mm (signs agree); -1 vs -1.7 mm (agree, off by 0.7)
+    assert first["summed_m"]["detected"]["mean_abs_error_mm"] == pytest.approx(0.4)
+    assert first["summed_m"]["missed"]["mean_abs_error_mm"] == pytest.approx(0.7)
+    assert first["summed_m"]["missed"]["sign_agreement"] == 1.0
+    both = agreement.merge(agreement).merge(MotionAgreement()).summary()
+    assert both["axes"]["x"]["large"]["steps"] == 2
+    assert both["summed_m"]["missed"]["mean_abs_error_mm"] == pytest.approx(0.7)
+    with pytest.raises(ValueError, match="axes"):
+        agreement.add([0.0] * 4, [0.0] * 4, True)
+    with pytest.raises(ValueError, match="must both be"):
+        agreement.add([0.0] * 3, [0.0] * 4, True)
 
 
 def test_return_to_start_lifts_before_moving_across(robot):
@@ -199,6 +227,13 @@ def test_trial_counts_steps_and_updates(exported, robot):
     assert seen == list(range(result.steps))
     if not result.success:  # trajectories end at steps 5 and 10: two posterior updates
         assert result.steps == 12 and result.posterior_updates == 2
+    # every step's camera m was compared with privileged m, each axis in exactly one bin
+    agreement = result.m_agreement.summary()
+    for axis in ("x", "y"):
+        assert sum(c["steps"] for c in agreement["axes"][axis].values()) == result.steps
+    summed = agreement["summed_m"]
+    assert summed["detected"]["steps"] == round(result.detected * result.steps)
+    assert summed["detected"]["steps"] + summed["missed"]["steps"] == result.steps
 
 
 def test_deploy_cli_runs_without_jax(exported, tmp_path):
@@ -214,6 +249,9 @@ def test_deploy_cli_runs_without_jax(exported, tmp_path):
     summary = json.loads(out.read_text())
     assert summary["episodes"] == 2 and len(summary["per_episode"]) == 2
     assert 0.0 <= summary["success_rate"] <= 1.0
+    summed = summary["m_agreement"]["all"]["summed_m"]
+    steps = sum(e["steps"] for e in summary["per_episode"])
+    assert summed["detected"]["steps"] + summed["missed"]["steps"] == steps
 
 
 def test_training_camera_model_sees_what_the_detector_sees():

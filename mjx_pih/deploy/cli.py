@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from mjx_pih.deploy.m_agreement import MotionAgreement
+
 MM = 1e-3
 
 
@@ -41,6 +43,22 @@ def _task_set(manifest: dict, which: str, count: int, seed: int) -> np.ndarray:
     if int(manifest["action_size"]) == 4:
         yaw = rng.uniform(-1, 1, (count, 1)) * np.deg2rad(env["yaw_range_deg"])
     return np.concatenate([xy, yaw], axis=1)
+
+
+def _agreement_split(results) -> dict | None:
+    """Camera m against privileged m over all episodes, the successes and the failures."""
+    groups = {"all": results, "successes": [r for r in results if r.success],
+              "failures": [r for r in results if not r.success]}
+    if all(r.m_agreement is None for r in results):
+        return None
+    out = {}
+    for name, group in groups.items():
+        total = MotionAgreement()
+        for r in group:
+            if r.m_agreement is not None:
+                total = total.merge(r.m_agreement)
+        out[name] = total.summary()
+    return out
 
 
 def main(argv=None) -> int:
@@ -138,12 +156,21 @@ def main(argv=None) -> int:
         "runner_ms_per_step": 1e3 * sum(r.runner_s for r in results) / total_steps,
         "vision_ms_per_frame": 1e3 * sum(r.vision_s for r in results) / total_steps,
         "wall_clock_s": wall,
-        "per_episode": [{"task_mm": (t[:2] / MM).tolist(), **r._asdict(), "safety_stop": s}
+        "m_agreement": _agreement_split(results),
+        "per_episode": [{"task_mm": (t[:2] / MM).tolist(), **r._asdict(), "safety_stop": s,
+                         "m_agreement": r.m_agreement.summary() if r.m_agreement else None}
                         for t, r, s in zip(tasks, results, stops, strict=True)],
     }
     print(f"success {success.sum()}/{len(success)} ({success.mean():.0%}) within {args.steps} "
           f"steps on {args.tasks} tasks; runner {summary['runner_ms_per_step']:.3f} ms/step, "
           f"detection {summary['vision_ms_per_frame']:.1f} ms/frame; {wall:.0f} s")
+    if summary["m_agreement"]:
+        summed = summary["m_agreement"]["all"]["summed_m"]
+        seen = summed["detected"]["steps"]
+        share = seen / max(seen + summed["missed"]["steps"], 1)
+        print(f"camera m vs privileged m: features seen in {share:.0%} of moves; sign of m "
+              f"agrees on {summed['detected']['sign_agreement'] or 0:.0%} of those, "
+              f"{summed['missed']['sign_agreement'] or 0:.0%} of the others")
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "w") as f:

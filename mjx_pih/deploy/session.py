@@ -18,6 +18,7 @@ import numpy as np
 
 from mjx_pih.deploy import vision
 from mjx_pih.deploy.camera_m import camera_motion_terms
+from mjx_pih.deploy.m_agreement import MotionAgreement
 from mjx_pih.deploy.robot import SafeRobot
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
 
@@ -31,6 +32,8 @@ class TrialResult(NamedTuple):
     detected: float  # fraction of steps whose camera m had both detections
     runner_s: float  # time in encoder + posterior + policy, summed
     vision_s: float  # time in image detection, summed
+    # camera m against privileged m, every step (simulated robots only; else None)
+    m_agreement: MotionAgreement | None = None
 
 
 class TrialSetup(NamedTuple):
@@ -84,13 +87,16 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
     """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames).
 
     ``motion="privileged"`` (simulated robots only, for diagnosis) feeds the agent m from the
-    robot's true hole instead of camera m; detections are still made and counted."""
+    robot's true hole instead of camera m; detections are still made and counted. On a robot
+    with ``privileged_motion_terms`` both m are computed every step and compared
+    (``TrialResult.m_agreement``), whichever one the agent is fed."""
     robot = safe.robot
     if motion not in ("camera", "privileged"):
         raise ValueError(f"motion must be 'camera' or 'privileged', got {motion!r}")
     if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
         raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
     adapter = Adapter(policy, mode, seed=seed)
+    agreement = MotionAgreement() if hasattr(robot, "privileged_motion_terms") else None
     runner_s = vision_s = 0.0
     detected = 0
     pose = safe.pose()
@@ -109,12 +115,16 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         t0 = time.perf_counter()
         det_next = vision.detect(image, nxt[2])
         vision_s += time.perf_counter() - t0
-        if motion == "privileged":
-            m = float(robot.privileged_motion_terms(pose, nxt).sum())
-        else:
-            m = float(camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
-                                          setup.yaw_scale).sum())
-        detected += int(det.valid and det_next.valid)
+        both = det.valid and det_next.valid
+        terms = camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
+                                    setup.yaw_scale)
+        if agreement is not None:
+            privileged = robot.privileged_motion_terms(pose, nxt)
+            agreement.add(terms, privileged, both)
+            if motion == "privileged":
+                terms = privileged
+        m = float(terms.sum())
+        detected += int(both)
         in_episode += 1
         success = bool(nxt[2] <= -setup.success_depth)
         ended = success or in_episode >= setup.episode_length
@@ -126,7 +136,7 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
                         "detection": det_next, "image": image, "success": success})
         if success:
             return TrialResult(True, t + 1, adapter.updates, detected / (t + 1), runner_s,
-                               vision_s)
+                               vision_s, agreement)
         pose, det = nxt, det_next
         if in_episode >= setup.episode_length and t + 1 < max_steps:
             return_to_start(safe, setup.start)
@@ -134,4 +144,4 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
             pose = safe.pose()
             det = vision.detect(robot.grab_image(), pose[2])
     return TrialResult(False, max_steps, adapter.updates, detected / max_steps, runner_s,
-                       vision_s)
+                       vision_s, agreement)
