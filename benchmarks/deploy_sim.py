@@ -29,6 +29,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--privileged-m", action="store_true",
                         help="diagnosis: m from the true hole instead of the camera")
+    parser.add_argument("--missed-m", choices=["auto", "zero", "skip"], default="auto",
+                        help="camera m with a feature missed: 0 terms, or kept out of the context "
+                             "(auto: zero for camera-m agents, else skip)")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/deploy_sim.json")
     args = parser.parse_args(argv)
@@ -38,7 +41,8 @@ def main(argv=None) -> int:
             path = os.path.join(tmp, f"{which}.json")
             rc = cli.main([args.export_dir, "--tasks", which, "--episodes", str(args.episodes),
                            "--steps", str(args.steps), "--mode", args.mode,
-                           "--seed", str(args.seed), "--quiet", "--out", path]
+                           "--seed", str(args.seed), "--missed-m", args.missed_m,
+                           "--quiet", "--out", path]
                           + (["--privileged-m"] if args.privileged_m else []))
             if rc != 0:
                 return rc
@@ -52,6 +56,7 @@ def main(argv=None) -> int:
                             ("variant", "sensor", "latent_size", "pearl_config", "commit",
                              "train_success", "test_success")},
         "motion": "privileged" if args.privileged_m else "camera",
+        "missed_m": summaries["train"]["missed_m"],
         "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
         "summaries": summaries,
     }

@@ -112,6 +112,28 @@ def test_adapter_modes_update_at_stated_moments(exported):
         assert ad.updates == expected
 
 
+def test_uninformative_transitions_stay_out_of_the_context(exported):
+    _, _, out, _ = exported
+    policy = PearlPolicy.load(out)
+    o = np.full(3, 1e-3)
+    a = np.array([0.5, -0.5, 0.1])
+    full, skipping = Adapter(policy, "single"), Adapter(policy, "single")
+    full.observe(o, a, o, 2e-3, False)
+    for ad in (full, skipping):  # skipping sees the same informative one, after a skipped one
+        ad.observe(o, -a, o, 0.0, False, informative=ad is full)
+    skipping.observe(o, a, o, 2e-3, False)
+    assert len(full.factor_means) == 2 and len(skipping.factor_means) == 1
+    assert skipping.updates == 2  # the posterior is recomputed after the skipped step too
+    alone = Adapter(policy, "single")
+    alone.observe(o, a, o, 2e-3, False)
+    np.testing.assert_allclose(skipping.mean, alone.mean)
+    assert not np.allclose(full.mean, alone.mean)
+    nothing = Adapter(policy, "single")
+    nothing.observe(o, a, o, 2e-3, True, informative=False)
+    np.testing.assert_array_equal(nothing.mean, np.zeros(policy.latent_size))  # the prior
+    np.testing.assert_array_equal(nothing.variance, np.ones(policy.latent_size))
+
+
 class CountingRobot:
     def __init__(self, pose=(0.0, 0.0, 0.01)):
         self.p = np.asarray(pose, float)

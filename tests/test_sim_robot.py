@@ -15,7 +15,13 @@ from mjx_pih.deploy.camera_m import camera_motion_terms
 from mjx_pih.deploy.m_agreement import MotionAgreement
 from mjx_pih.deploy.robot import SafeRobot
 from mjx_pih.deploy.runner import PearlPolicy
-from mjx_pih.deploy.session import check_deployable, return_to_start, run_trial, setup_from_manifest
+from mjx_pih.deploy.session import (
+    check_deployable,
+    missed_m_for,
+    return_to_start,
+    run_trial,
+    setup_from_manifest,
+)
 from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import export_params, workspace
@@ -155,6 +161,14 @@ def test_privileged_m_needs_a_simulated_robot(exported, robot):
     assert run_trial(policy, safe, setup, "single", 2).m_agreement is None
     with pytest.raises(ValueError, match="motion must be"):
         run_trial(policy, safe, setup, "single", 3, motion="oracle")
+    with pytest.raises(ValueError, match="missed must be"):
+        run_trial(policy, safe, setup, "single", 3, missed="guess")
+
+
+def test_missed_m_follows_the_agents_training():
+    assert missed_m_for({"pearl_config": {"motion_source": "camera"}}) == "zero"
+    assert missed_m_for({"pearl_config": {"motion_source": "privileged"}}) == "skip"
+    assert missed_m_for({}) == "skip"  # exports from before the field: privileged m
 
 
 def test_camera_m_hand_computed():

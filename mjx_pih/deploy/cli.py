@@ -74,6 +74,10 @@ def main(argv=None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
     parser.add_argument("--privileged-m", action="store_true",
                         help="diagnosis: feed m from the simulator's true hole, not the camera")
+    parser.add_argument("--missed-m", choices=["auto", "zero", "skip"], default="auto",
+                        help="a move whose camera features were missed: m's horizontal terms "
+                             "0 (as the training camera model), or the move kept out of the "
+                             "context; auto: zero for agents trained with camera m, else skip")
     parser.add_argument("--out", default=None, help="write the summary JSON here")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
@@ -82,7 +86,13 @@ def main(argv=None) -> int:
     from mjx_pih.deploy import export_format
     from mjx_pih.deploy.robot import SafeRobot, SafetyStop
     from mjx_pih.deploy.runner import PearlPolicy
-    from mjx_pih.deploy.session import TrialResult, check_deployable, run_trial, setup_from_manifest
+    from mjx_pih.deploy.session import (
+        TrialResult,
+        check_deployable,
+        missed_m_for,
+        run_trial,
+        setup_from_manifest,
+    )
 
     try:
         policy = PearlPolicy.load(args.export_dir)
@@ -91,6 +101,7 @@ def main(argv=None) -> int:
         print(f"mjx-pih-deploy: {err}", file=sys.stderr)
         return 2
     manifest = policy.manifest
+    missed = missed_m_for(manifest) if args.missed_m == "auto" else args.missed_m
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.sim_robot import SimRobot
     from mjx_pih.env_config import EnvConfig
@@ -130,7 +141,8 @@ def main(argv=None) -> int:
         try:
             result = run_trial(policy, safe, setup, args.mode, args.steps,
                                seed=args.seed * 1000 + episode, on_step=on_step,
-                               motion="privileged" if args.privileged_m else "camera")
+                               motion="privileged" if args.privileged_m else "camera",
+                               missed=missed)
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
             result, stop = TrialResult(False, args.steps, 0, 0.0, 0.0, 0.0), str(err)
@@ -149,6 +161,7 @@ def main(argv=None) -> int:
         "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
         "motion": "privileged" if args.privileged_m else "camera",
+        "missed_m": missed,
         "success_rate": float(success.mean()),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
         "detected_fraction": float(np.mean([r.detected for r in results])),

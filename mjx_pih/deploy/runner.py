@@ -131,14 +131,22 @@ class Adapter:
         as in ``mjx_pih.pearl.adaptation``'s default)."""
         return self.policy.action(obs, self.z, self.rng if self.sample_actions else None)
 
-    def observe(self, obs, action, next_obs, signal, episode_ended: bool):
-        """Add one transition; recompute the posterior when the mode says so."""
-        mean, var = self.policy.encode(
-            self.policy.context_features(obs, action, next_obs, signal))
-        self.factor_means.append(mean)
-        self.factor_vars.append(var)
+    def observe(self, obs, action, next_obs, signal, episode_ended: bool,
+                informative: bool = True):
+        """Add one transition; recompute the posterior when the mode says so.
+
+        ``informative=False`` keeps the transition out of the context (its signal is not
+        known, e.g. camera m with a feature missed); the posterior is still recomputed, and
+        z redrawn, at the stated moments."""
+        if informative:
+            mean, var = self.policy.encode(
+                self.policy.context_features(obs, action, next_obs, signal))
+            self.factor_means.append(mean)
+            self.factor_vars.append(var)
         if self.mode == "single" or episode_ended:
-            self.mean, self.variance = self.policy.posterior(np.stack(self.factor_means),
-                                                             np.stack(self.factor_vars))
+            latent = self.policy.latent_size
+            self.mean, self.variance = self.policy.posterior(
+                np.reshape(self.factor_means, (-1, latent)),
+                np.reshape(self.factor_vars, (-1, latent)))
             self.z = self._draw()
             self.updates += 1

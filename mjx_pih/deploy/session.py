@@ -64,6 +64,17 @@ def check_deployable(manifest: dict) -> None:
                          "implemented on robots so far")
 
 
+def missed_m_for(manifest: dict) -> str:
+    """What camera m does with a move whose features were missed, for this export's agent.
+
+    An agent trained with camera m saw 0 horizontal terms for such moves (``"zero"``). One
+    trained with privileged m never did; for it the move stays out of the context (``"skip"``):
+    the lr-1e-4 privileged CPU agent reached 70 % / 65 % (train / test holes) with zeros and
+    95 % / 65 % with skipping (``benchmarks/results/deploy_sim_cpu_priv_agent_*``)."""
+    source = manifest.get("pearl_config", {}).get("motion_source", "privileged")
+    return "zero" if source == "camera" else "skip"
+
+
 def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) -> None:
     """Straight up to the start height, then across to the start pose, in bounded steps."""
     bound = safe.step_bound
@@ -83,14 +94,23 @@ def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) ->
 def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str,
               max_steps: int, seed: int = 0,
               on_step: Callable[[int, dict], None] | None = None,
-              motion: str = "camera") -> TrialResult:
+              motion: str = "camera", missed: str = "auto") -> TrialResult:
     """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames).
 
     ``motion="privileged"`` (simulated robots only, for diagnosis) feeds the agent m from the
     robot's true hole instead of camera m; detections are still made and counted. On a robot
     with ``privileged_motion_terms`` both m are computed every step and compared
-    (``TrialResult.m_agreement``), whichever one the agent is fed."""
+    (``TrialResult.m_agreement``), whichever one the agent is fed.
+
+    ``missed`` says what camera m does when a feature was missed in either image: ``"zero"``
+    writes 0 for its horizontal terms (as the training camera model does), ``"skip"`` keeps
+    the transition out of the context (a privileged-m agent never saw such zeros); ``"auto"``
+    picks by the export (``missed_m_for``)."""
     robot = safe.robot
+    if missed == "auto":
+        missed = missed_m_for(policy.manifest)
+    if missed not in ("zero", "skip"):
+        raise ValueError(f"missed must be 'auto', 'zero' or 'skip', got {missed!r}")
     if motion not in ("camera", "privileged"):
         raise ValueError(f"motion must be 'camera' or 'privileged', got {motion!r}")
     if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
@@ -129,7 +149,8 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         success = bool(nxt[2] <= -setup.success_depth)
         ended = success or in_episode >= setup.episode_length
         t0 = time.perf_counter()
-        adapter.observe(pose, action, nxt, m, ended)
+        adapter.observe(pose, action, nxt, m, ended,
+                        informative=both or motion == "privileged" or missed == "zero")
         runner_s += time.perf_counter() - t0
         if on_step is not None:
             on_step(t, {"pose": nxt, "action": action, "m": m,
