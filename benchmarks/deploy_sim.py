@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         "export_manifest": {k: manifest.get(k) for k in
                             ("variant", "sensor", "latent_size", "pearl_config", "commit",
                              "train_success", "test_success")},
-        "motion": "privileged" if args.privileged_m else "camera",
+        "motion": summaries["train"]["motion"],
         "missed_m": summaries["train"]["missed_m"],
         "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
         "summaries": summaries,

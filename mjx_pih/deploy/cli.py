@@ -102,6 +102,7 @@ def main(argv=None) -> int:
         return 2
     manifest = policy.manifest
     missed = missed_m_for(manifest) if args.missed_m == "auto" else args.missed_m
+    motion = "privileged" if args.privileged_m else "camera"
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.sim_robot import SimRobot
     from mjx_pih.env_config import EnvConfig
@@ -141,8 +142,7 @@ def main(argv=None) -> int:
         try:
             result = run_trial(policy, safe, setup, args.mode, args.steps,
                                seed=args.seed * 1000 + episode, on_step=on_step,
-                               motion="privileged" if args.privileged_m else "camera",
-                               missed=missed)
+                               motion=motion, missed=missed)
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
             result, stop = TrialResult(False, args.steps, 0, 0.0, 0.0, 0.0), str(err)
@@ -160,7 +160,7 @@ def main(argv=None) -> int:
         "export_dir": os.path.abspath(args.export_dir),
         "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
-        "motion": "privileged" if args.privileged_m else "camera",
+        "motion": motion,
         "missed_m": missed,
         "success_rate": float(success.mean()),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,

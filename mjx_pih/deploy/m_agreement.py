@@ -19,6 +19,7 @@ import numpy as np
 
 MM = 1e-3
 BINS = ("missed", "small", "large")
+TOTAL_SPLIT = ("missed", "detected")
 
 
 class MotionAgreement:
@@ -28,13 +29,19 @@ class MotionAgreement:
       threshold: metres; a detected move at least this long is ``large``.
     """
 
+    # Each cell holds (count, signs agreeing, sum |camera - privileged| in metres).
     def __init__(self, threshold: float = 0.5 * MM):
         self.threshold = threshold
-        self.axes: list[str] | None = None
-        # [axis][bin] -> [count, signs agreeing, sum |camera - privileged| in metres]
-        self.terms: dict[str, dict[str, list[float]]] = {}
-        # detection split of the summed m: "missed" | "detected" -> same three sums
-        self.total: dict[str, list[float]] = {k: [0, 0, 0.0] for k in ("missed", "detected")}
+        self.axes: list[str] | None = None  # set by the first step
+        self.terms = np.zeros((0, len(BINS), 3))  # [axis, bin]
+        self.total = np.zeros((len(TOTAL_SPLIT), 3))  # summed m, [missed | detected]
+
+    def _set_axes(self, axes: list[str]) -> None:
+        if self.axes is None:
+            self.axes = list(axes)
+            self.terms = np.zeros((len(axes), len(BINS), 3))
+        elif axes != self.axes:
+            raise ValueError(f"axes {axes} after {self.axes}")
 
     def add(self, camera_terms, privileged_terms, detected: bool) -> None:
         """One step: the per-axis terms (x, y, z[, yaw]) of both pipelines."""
@@ -43,26 +50,15 @@ class MotionAgreement:
         if camera.shape != privileged.shape or camera.shape not in ((3,), (4,)):
             raise ValueError(f"terms must both be (3,) or (4,), got {camera.shape} and "
                              f"{privileged.shape}")
-        axes = ["x", "y"] + (["yaw"] if camera.shape[0] == 4 else [])
-        if self.axes is None:
-            self.axes = axes
-            self.terms = {a: {b: [0, 0, 0.0] for b in BINS} for a in axes}
-        elif axes != self.axes:
-            raise ValueError(f"axes {axes} after {self.axes}")
-        for i, axis in zip((0, 1, 3), axes, strict=False):
+        self._set_axes(["x", "y"] + (["yaw"] if camera.shape[0] == 4 else []))
+        for a, i in enumerate((0, 1, 3)[: len(self.axes)]):
             if not detected:
-                b = "missed"
+                b = BINS.index("missed")
             else:
-                b = "large" if abs(privileged[i]) >= self.threshold else "small"
-            self._count(self.terms[axis][b], camera[i], privileged[i])
-        self._count(self.total["detected" if detected else "missed"], camera.sum(),
-                    privileged.sum())
-
-    @staticmethod
-    def _count(cell, camera: float, privileged: float) -> None:
-        cell[0] += 1
-        cell[1] += int(np.sign(camera) == np.sign(privileged))
-        cell[2] += abs(camera - privileged)
+                b = BINS.index("large" if abs(privileged[i]) >= self.threshold else "small")
+            self.terms[a, b] += _cell(camera[i], privileged[i])
+        self.total[TOTAL_SPLIT.index("detected" if detected else "missed")] += _cell(
+            camera.sum(), privileged.sum())
 
     def merge(self, other: MotionAgreement) -> MotionAgreement:
         """A new accumulator holding both (trials of one deployment)."""
@@ -70,17 +66,11 @@ class MotionAgreement:
         for part in (self, other):
             if part.axes is None:
                 continue
-            if out.axes is None:
-                out.axes = list(part.axes)
-                out.terms = {a: {b: [0, 0, 0.0] for b in BINS} for a in part.axes}
-            elif part.axes != out.axes:
+            if out.axes is not None and part.axes != out.axes:
                 raise ValueError(f"cannot merge axes {part.axes} into {out.axes}")
-            for a in part.axes:
-                for b in BINS:
-                    out.terms[a][b] = [x + y for x, y in zip(out.terms[a][b], part.terms[a][b],
-                                                             strict=True)]
-            for k in out.total:
-                out.total[k] = [x + y for x, y in zip(out.total[k], part.total[k], strict=True)]
+            out._set_axes(part.axes)
+            out.terms = out.terms + part.terms
+            out.total = out.total + part.total
         return out
 
     def summary(self) -> dict:
@@ -91,5 +81,12 @@ class MotionAgreement:
                     "mean_abs_error_mm": err / n / MM if n else None}
 
         return {"threshold_mm": self.threshold / MM,
-                "axes": {a: {b: cell(self.terms[a][b]) for b in BINS} for a in self.axes or []},
-                "summed_m": {k: cell(v) for k, v in self.total.items()}}
+                "axes": {a: {b: cell(self.terms[i, j]) for j, b in enumerate(BINS)}
+                         for i, a in enumerate(self.axes or [])},
+                "summed_m": {k: cell(self.total[j]) for j, k in enumerate(TOTAL_SPLIT)}}
+
+
+def _cell(camera: float, privileged: float) -> np.ndarray:
+    """One step's contribution to a cell: (1, signs agree, |camera - privileged|)."""
+    return np.array([1.0, float(np.sign(camera) == np.sign(privileged)),
+                     abs(camera - privileged)])

@@ -113,10 +113,11 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         raise ValueError(f"missed must be 'auto', 'zero' or 'skip', got {missed!r}")
     if motion not in ("camera", "privileged"):
         raise ValueError(f"motion must be 'camera' or 'privileged', got {motion!r}")
-    if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
+    simulated = hasattr(robot, "privileged_motion_terms")  # ground truth, for diagnosis
+    if motion == "privileged" and not simulated:
         raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
     adapter = Adapter(policy, mode, seed=seed)
-    agreement = MotionAgreement() if hasattr(robot, "privileged_motion_terms") else None
+    agreement = MotionAgreement() if simulated else None
     runner_s = vision_s = 0.0
     detected = 0
     pose = safe.pose()
