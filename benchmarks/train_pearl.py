@@ -3,7 +3,13 @@
 Trains ``--seeds`` seeds of one variant with ``vmap`` over seeds (one compile), then measures
 the success rate within ``--adapt-steps`` single-transition adaptation steps (``--trials``
 trials per task, actions sampled from the policy; also with its mean) on the training and
-the in-distribution test tasks, per seed. Records wall-clock (compile included), env steps, gradient steps and their rates, and the device.
+the in-distribution test tasks, per seed. Records wall-clock (compile included), env steps,
+gradient steps and their rates, and the device.
+
+With ``--eval-every``, each seed also keeps its best snapshot: the params of the evaluation
+(periodic or final) with the highest training-task success. Only training tasks choose it;
+it is then evaluated afresh (new keys) on the training and test tasks, and ``--export``
+picks which params are exported (default: best).
 
   python -m benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
       --out benchmarks/results/train_pearl_mp.json
@@ -53,6 +59,8 @@ def main(argv=None) -> int:
                         help="PearlConfig overrides, e.g. gamma=0.95 kl_weight=0.05")
     parser.add_argument("--export-dir", default=None,
                         help="also export each seed's params (deploy format) to DIR/seed<i>")
+    parser.add_argument("--export", default="best", choices=["best", "final"],
+                        help="which params --export-dir gets (best: the best snapshot)")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
     args = parser.parse_args(argv)
@@ -91,6 +99,7 @@ def main(argv=None) -> int:
     print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
           f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
     state = init(keys)
+    best = BestSnapshot(state.params, args.seeds)
     t0 = time.perf_counter()
     compiled = iteration.lower(state).compile()
     compile_s = time.perf_counter() - t0
@@ -113,6 +122,7 @@ def main(argv=None) -> int:
             tr = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k)).mean(1)
             te = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k)).mean(1)
             tr_d = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k)).mean(1)
+            best.offer(state.params, tr, done)
             eval_during_s += time.perf_counter() - t_eval
             history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
                             "train_seconds": time.perf_counter() - t_train - eval_during_s,
@@ -147,6 +157,11 @@ def main(argv=None) -> int:
     train_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k))
     test_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(test_tasks), k))
     eval_s = time.perf_counter() - t0
+    best.offer(state.params, train_success.mean(1), done)
+    # The best snapshot, evaluated afresh: its selection score is biased upwards.
+    k = jax.random.split(jax.random.PRNGKey(8), args.seeds)
+    best_train = np.asarray(evaluate(best.params, jnp.asarray(train_tasks), k)).mean(1)
+    best_test = np.asarray(evaluate(best.params, jnp.asarray(test_tasks), k)).mean(1)
     wall_s = time.perf_counter() - t_start
     env_steps = int(state.env_steps[0]) * args.seeds
     grad_steps = int(state.grad_steps[0]) * args.seeds
@@ -174,6 +189,12 @@ def main(argv=None) -> int:
         "actions": "sampled from the policy (the *_mean_actions fields: its mean)",
         "train_success_per_seed_mean_actions": train_mean.mean(1).tolist(),
         "test_success_per_seed_mean_actions": test_mean.mean(1).tolist(),
+        "best_iteration_per_seed": best.iteration.tolist(),
+        "best_selection_train_success_per_seed": best.score.tolist(),
+        "best_train_success_per_seed": best_train.tolist(),
+        "best_test_success_per_seed": best_test.tolist(),
+        "best_note": "best snapshot: the evaluation with the highest training-task success "
+                     "(test tasks never choose it), re-evaluated with new keys",
         "train_success_per_task": train_success.tolist(),
         "test_success_per_task": test_success.tolist(),
         "history": history,
@@ -186,18 +207,48 @@ def main(argv=None) -> int:
           f"{np.round(test_mean.mean(1), 3).tolist()}); wall {wall_s:.0f} s "
           f"(compile {compile_s:.0f} s), {env_steps / train_s:,.0f} env steps/s, "
           f"{grad_steps / train_s:,.1f} grad steps/s", flush=True)
+    print(f"best snapshot per seed: iteration {best.iteration.tolist()}, train "
+          f"{np.round(best_train, 3).tolist()} test {np.round(best_test, 3).tolist()}",
+          flush=True)
     write_result(args.out, result)
     if args.export_dir:
+        chosen = best.params if args.export == "best" else state.params
         for i in range(args.seeds):
-            params = jax.tree.map(lambda x, i=i: np.asarray(x[i]), state.params)
+            params = jax.tree.map(lambda x, i=i: np.asarray(x[i]), chosen)
+            scores = ({"train_success": float(best_train[i]), "test_success": float(best_test[i]),
+                       "iteration": int(best.iteration[i])} if args.export == "best" else
+                      {"train_success": float(train_success[i].mean()),
+                       "test_success": float(test_success[i].mean()), "iteration": done})
             export_params(params, config, env.config, os.path.join(args.export_dir, f"seed{i}"),
-                          extra={"train_success": float(train_success[i].mean()),
-                                 "test_success": float(test_success[i].mean()),
+                          extra={"checkpoint": args.export, **scores,
                                  **{k: header[k] for k in ("device", "jax", "commit",
                                                            "command")}},
                           train_tasks=train_tasks)
-        print(f"exported {args.seeds} seeds to {args.export_dir}")
+        print(f"exported {args.seeds} seeds' {args.export} params to {args.export_dir}")
     return 0
+
+
+class BestSnapshot:
+    """Per seed, the params of the evaluation with the highest training-task success.
+
+    Ties keep the earlier snapshot. ``params`` has the seeds' leading axis, like the state's.
+    """
+
+    def __init__(self, params, seeds: int):
+        self.params = params
+        self.score = np.full(seeds, -1.0)
+        self.iteration = np.zeros(seeds, dtype=int)
+
+    def offer(self, params, train_success, iteration: int) -> None:
+        better = np.asarray(train_success) > self.score
+        if not better.any():
+            return
+        self.score = np.where(better, train_success, self.score)
+        self.iteration = np.where(better, iteration, self.iteration)
+        mask = jnp.asarray(better)
+        self.params = jax.tree.map(
+            lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
+            params, self.params)
 
 
 def parse_overrides(items) -> dict:

@@ -22,6 +22,9 @@ def parse_args(argv=None):
     parser.add_argument("--ood-tasks", type=int, default=16)
     parser.add_argument("--variant", default=None, help="expected variant (checked)")
     parser.add_argument("--latent-size", type=int, default=None, help="expected (checked)")
+    parser.add_argument("--best", action="store_true",
+                        help="evaluate each run's best snapshot (highest training-task success) "
+                             "instead of its latest checkpoint")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.trials < 1:
         parser.error("--steps and --trials must be >= 1")
@@ -53,7 +56,12 @@ def main(argv=None) -> int:
         print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
         return 2
     env = PegInHoleEnv(env_config)
-    restored = [restore_params(run, env, cfg) for run, (cfg, _) in zip(args.run_dir, configs)]
+    try:
+        restored = [restore_params(run, env, cfg, best=args.best)
+                    for run, (cfg, _) in zip(args.run_dir, configs)]
+    except FileNotFoundError as err:
+        print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
+        return 2
     trainer = restored[0][0]
     params = jax.tree.map(lambda *xs: np.stack(xs), *[state.params for _, state in restored])
     task_sets = {

@@ -77,15 +77,20 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     return pearl, EnvConfig.from_dict(raw["env"])
 
 
-def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None):
-    """Checkpoint of a training run → export directory."""
+def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,
+               best: bool = False):
+    """Checkpoint of a training run → export directory.
+
+    ``best``: export the run's best snapshot (highest training-task success) instead of
+    its latest checkpoint."""
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.pearl.loop import restore_params
 
     pearl, env_config = load_run_configs(run_dir)
-    _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step)
+    _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step, best=best)
     train_tasks = pearl.training_tasks(env_config)
     return export_params(state.params, pearl, env_config, out_dir, sensor,
                          extra={"run_dir": os.path.abspath(run_dir),
+                                "checkpoint": "best" if best else "latest",
                                 "grad_steps": int(state.grad_steps)},
                          train_tasks=train_tasks)

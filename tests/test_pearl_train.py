@@ -78,6 +78,19 @@ def test_resume_equals_uninterrupted(env, tmp_path):
     _, b = restore_params(str(tmp_path / "cut"), env, TINY, tasks)
     for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The best snapshot: the first iteration with the highest training-task success, the
+    # same in the resumed run, and restored with that iteration's gradient steps.
+    from mjx_pih.pearl.loop import best_iteration
+
+    rows = metrics_table(str(tmp_path / "full"))
+    success = [r["train_success"] for r in rows]
+    expected = int(rows[int(np.argmax(success))]["iteration"])
+    assert best_iteration(str(tmp_path / "full")) == expected
+    assert best_iteration(str(tmp_path / "cut")) == expected
+    _, best = restore_params(str(tmp_path / "cut"), env, TINY, tasks, best=True)
+    assert int(best.grad_steps) == expected * TINY.grad_steps
+    with pytest.raises(ValueError, match="either step or best"):
+        restore_params(str(tmp_path / "cut"), env, TINY, tasks, step=2, best=True)
 
 
 def test_existing_run_dir_needs_resume(env, tmp_path):
@@ -135,3 +148,19 @@ def test_bad_config_and_cli_errors_before_compile():
     with pytest.raises(ValueError, match="mode"):
         trainer, params = _trained_params(PointGoalEnv())
         adapt(trainer, params, jnp.zeros((1, 3)), jax.random.PRNGKey(0), 5, "episode")
+
+
+def test_best_snapshot_keeps_each_seeds_best_params():
+    from benchmarks.train_pearl import BestSnapshot
+
+    def params(a, b):  # two seeds' params: a leading seed axis, like a vmapped state
+        return {"w": jnp.array([[a, a], [b, b]]), "b": jnp.array([a, b])}
+
+    best = BestSnapshot(params(0.0, 0.0), seeds=2)
+    best.offer(params(1.0, 1.0), [0.5, 0.2], iteration=10)
+    best.offer(params(2.0, 2.0), [0.4, 0.6], iteration=20)  # seed 1 improves, seed 0 not
+    best.offer(params(3.0, 3.0), [0.5, 0.6], iteration=30)  # ties keep the earlier
+    np.testing.assert_array_equal(best.iteration, [10, 20])
+    np.testing.assert_allclose(best.score, [0.5, 0.6])
+    np.testing.assert_array_equal(best.params["w"], [[1.0, 1.0], [2.0, 2.0]])
+    np.testing.assert_array_equal(best.params["b"], [1.0, 2.0])

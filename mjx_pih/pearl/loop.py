@@ -6,6 +6,9 @@ Run directory layout::
     run_dir/metrics.csv       one row per iteration (training + adaptation metrics)
     run_dir/tb/               TensorBoard events (if tensorboardX is installed)
     run_dir/checkpoints/N/    orbax checkpoints (atomic: written to a temp dir, then renamed)
+    run_dir/best/N/           the state of the iteration N with the highest training-task
+                              success so far (selected on training tasks only; test tasks
+                              never choose it). Late-training falls then cost nothing.
 """
 
 from __future__ import annotations
@@ -107,6 +110,9 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
 
     manager = ocp.CheckpointManager(
         ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=options.max_to_keep))
+    best_manager = ocp.CheckpointManager(
+        os.path.abspath(os.path.join(run_dir, "best")),
+        options=ocp.CheckpointManagerOptions(max_to_keep=1))
     state = init(jax.random.PRNGKey(config.seed))
     if mesh is not None:
         state = place(state, mesh)
@@ -117,6 +123,12 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
         state = _restore(manager, start, state)
         _log(options, f"resumed from iteration {start} in {ckpt_dir}")
     rows = _read_rows(run_dir, upto=start)
+    # A best snapshot from past the resumed checkpoint belongs to the lost part of the run.
+    for step in best_manager.all_steps():
+        if step > start:
+            best_manager.delete(step)
+    best_success = max((r["train_success"] for r in rows
+                        if math.isfinite(r.get("train_success", math.nan))), default=-1.0)
     writer = _tensorboard(run_dir)
     eval_key = jax.random.PRNGKey(config.seed + 10_000)
     row: dict[str, Any] = rows[-1] if rows else {}
@@ -144,6 +156,9 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
             for name, tasks in (("train", jnp.asarray(train_tasks)), ("test", test_tasks)):
                 success, ret = evaluate(state.params, tasks, k)
                 row[f"{name}_success"], row[f"{name}_return"] = float(success), float(ret)
+            if row["train_success"] > best_success:
+                best_success = row["train_success"]
+                best_manager.save(step, args=ocp.args.StandardSave(state))
         rows.append(row)
         _write_rows(run_dir, rows)
         if writer is not None:
@@ -153,25 +168,41 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
         if step % options.checkpoint_every == 0 or step == config.iterations:
             manager.save(step, args=ocp.args.StandardSave(state))
         _log(options, _progress(step, config.iterations, row, time.perf_counter() - t_start))
-    manager.wait_until_finished()
-    manager.close()
+    for m in (manager, best_manager):
+        m.wait_until_finished()
+        m.close()
     if writer is not None:
         writer.close()
     return row
 
 
 def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
-                   step: int | None = None):
-    """Trainer and training state of a run's checkpoint (latest by default)."""
+                   step: int | None = None, best: bool = False):
+    """Trainer and training state of a run's checkpoint (latest by default).
+
+    ``best``: the snapshot of the iteration with the highest training-task success instead
+    (``run_dir/best``); ``step`` must then be None.
+    """
+    if best and step is not None:
+        raise ValueError("pass either step or best, not both")
     if train_tasks is None:
         train_tasks = default_task_sets(env, config, 1)[0]
     trainer = make_trainer(env, config, train_tasks)
     abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    manager = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, "checkpoints")))
+    where = os.path.abspath(os.path.join(run_dir, "best" if best else "checkpoints"))
+    manager = ocp.CheckpointManager(where)
     step = manager.latest_step() if step is None else step
     if step is None:
-        raise FileNotFoundError(f"no checkpoint in {run_dir}")
+        raise FileNotFoundError(f"no {'best snapshot' if best else 'checkpoint'} in {run_dir}")
     return trainer, _restore(manager, step, abstract)
+
+
+def best_iteration(run_dir: str) -> int | None:
+    """The iteration of the run's best snapshot (None if it has none)."""
+    where = os.path.join(run_dir, "best")
+    if not os.path.isdir(where):
+        return None
+    return ocp.CheckpointManager(os.path.abspath(where)).latest_step()
 
 
 def _restore(manager, step: int, target) -> TrainingState:
