@@ -19,6 +19,7 @@ set -u
 stage=${1:?stage}
 out=${2:?out dir}
 max_train_s=${3:-300}
+preset=${PRESET:-paper}  # PRESET=smoke: a CPU dry run of a stage
 work=/tmp/gpu_suite/$stage
 mkdir -p "$work" "$out"
 export PYTHONUNBUFFERED=1
@@ -33,7 +34,7 @@ run() {  # run NAME ARGS...: a time-limited python -m, logged
 
 case $stage in
 learner)
-    run train_mp benchmarks.train_pearl --preset paper --variant MP --seeds 3 --eval-every 10 \
+    run train_mp benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 --eval-every 10 \
         --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
         --out "$work/train_pearl_mp_paper.json"
     budget=${BRAX_S:-200} run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
@@ -42,12 +43,12 @@ position)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     for v in OP MP MR; do
         run "cmp_$v" benchmarks.compare_variants --setting position --variants "$v" \
-            --preset paper --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
+            --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
             --tag "_$v" --out-dir "$work/compare" &
     done
-    run cmp_sac benchmarks.compare_variants --setting position --variants --preset paper \
+    run cmp_sac benchmarks.compare_variants --setting position --variants --preset "$preset" \
         --sac-tasks 4 --tag _sac --out-dir "$work/compare" &
-    run train_mp_camera benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
+    run train_mp_camera benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 \
         --set motion_source=camera --eval-every 20 --max-train-s "$max_train_s" \
         --export-dir "$work/export_mp_camera" --out "$work/train_pearl_mp_paper_camera.json" &
     wait
@@ -56,7 +57,7 @@ orientation)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     for v in OP MP; do
         run "cmp_$v" benchmarks.compare_variants --setting orientation --variants "$v" \
-            --preset paper --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
+            --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
             --tag "_$v" --out-dir "$work/compare" &
     done
     wait
