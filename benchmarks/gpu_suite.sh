@@ -35,7 +35,7 @@ run() {  # run NAME ARGS...: a time-limited python -m, logged
 case $stage in
 learner)
     run train_mp benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 --eval-every 10 \
-        --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
+        --test-tasks 16 --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
         --out "$work/train_pearl_mp_paper.json"
     budget=${BRAX_S:-200} run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
     ;;
