@@ -89,8 +89,15 @@ def test_resume_equals_uninterrupted(env, tmp_path):
     assert best_iteration(str(tmp_path / "cut")) == expected
     _, best = restore_params(str(tmp_path / "cut"), env, TINY, tasks, best=True)
     assert int(best.grad_steps) == expected * TINY.grad_steps
+    # It holds params and step counts, not the replay buffers a checkpoint carries.
+    assert _disk_bytes(tmp_path / "cut" / "best") < _disk_bytes(tmp_path / "cut" / "checkpoints"
+                                                                / "4") / 2
     with pytest.raises(ValueError, match="either step or best"):
         restore_params(str(tmp_path / "cut"), env, TINY, tasks, step=2, best=True)
+
+
+def _disk_bytes(path):
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
 def test_existing_run_dir_needs_resume(env, tmp_path):

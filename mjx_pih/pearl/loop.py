@@ -6,9 +6,10 @@ Run directory layout::
     run_dir/metrics.csv       one row per iteration (training + adaptation metrics)
     run_dir/tb/               TensorBoard events (if tensorboardX is installed)
     run_dir/checkpoints/N/    orbax checkpoints (atomic: written to a temp dir, then renamed)
-    run_dir/best/N/           the state of the iteration N with the highest training-task
-                              success so far (selected on training tasks only; test tasks
-                              never choose it). Late-training falls then cost nothing.
+    run_dir/best/N/           a Snapshot (params and step counts, no buffers) of the
+                              iteration N with the highest training-task success so far
+                              (selected on training tasks only; test tasks never choose
+                              it). Late-training falls then cost nothing.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import math
 import os
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,23 @@ from mjx_pih import tasks as tasks_lib
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.train import TrainingState, make_trainer, place, task_mesh
+
+
+class Snapshot(NamedTuple):
+    """What the best snapshot keeps of a TrainingState: enough to evaluate and export."""
+
+    params: dict[str, Any]
+    env_steps: jax.Array
+    grad_steps: jax.Array
+
+
+def _snapshot(state) -> dict[str, Any]:
+    return {"params": state.params, "env_steps": state.env_steps,
+            "grad_steps": state.grad_steps}
+
+
+def _best_dir(run_dir: str) -> str:
+    return os.path.abspath(os.path.join(run_dir, "best"))
 
 
 class TrainingDiverged(RuntimeError):
@@ -111,8 +129,7 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
     manager = ocp.CheckpointManager(
         ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=options.max_to_keep))
     best_manager = ocp.CheckpointManager(
-        os.path.abspath(os.path.join(run_dir, "best")),
-        options=ocp.CheckpointManagerOptions(max_to_keep=1))
+        _best_dir(run_dir), options=ocp.CheckpointManagerOptions(max_to_keep=1))
     state = init(jax.random.PRNGKey(config.seed))
     if mesh is not None:
         state = place(state, mesh)
@@ -158,7 +175,7 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
                 row[f"{name}_success"], row[f"{name}_return"] = float(success), float(ret)
             if row["train_success"] > best_success:
                 best_success = row["train_success"]
-                best_manager.save(step, args=ocp.args.StandardSave(state))
+                best_manager.save(step, args=ocp.args.StandardSave(_snapshot(state)))
         rows.append(row)
         _write_rows(run_dir, rows)
         if writer is not None:
@@ -180,8 +197,8 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
                    step: int | None = None, best: bool = False):
     """Trainer and training state of a run's checkpoint (latest by default).
 
-    ``best``: the snapshot of the iteration with the highest training-task success instead
-    (``run_dir/best``); ``step`` must then be None.
+    ``best``: the Snapshot (params, env_steps, grad_steps) of the iteration with the highest
+    training-task success instead (``run_dir/best``); ``step`` must then be None.
     """
     if best and step is not None:
         raise ValueError("pass either step or best, not both")
@@ -189,20 +206,23 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
         train_tasks = default_task_sets(env, config, 1)[0]
     trainer = make_trainer(env, config, train_tasks)
     abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    where = os.path.abspath(os.path.join(run_dir, "best" if best else "checkpoints"))
+    where = _best_dir(run_dir) if best else os.path.abspath(os.path.join(run_dir, "checkpoints"))
     manager = ocp.CheckpointManager(where)
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no {'best snapshot' if best else 'checkpoint'} in {run_dir}")
+    if best:
+        restored = manager.restore(step, args=ocp.args.StandardRestore(_snapshot(abstract)))
+        return trainer, Snapshot(**restored)
     return trainer, _restore(manager, step, abstract)
 
 
 def best_iteration(run_dir: str) -> int | None:
     """The iteration of the run's best snapshot (None if it has none)."""
-    where = os.path.join(run_dir, "best")
+    where = _best_dir(run_dir)
     if not os.path.isdir(where):
         return None
-    return ocp.CheckpointManager(os.path.abspath(where)).latest_step()
+    return ocp.CheckpointManager(where).latest_step()
 
 
 def _restore(manager, step: int, target) -> TrainingState:
