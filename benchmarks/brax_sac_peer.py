@@ -75,6 +75,9 @@ def main(argv=None) -> int:
     parser.add_argument("--num-envs", type=int, default=1024, help="brax SAC envs")
     parser.add_argument("--brax-epoch-steps", type=int, default=50,
                         help="brax training steps per epoch (each: num_envs env steps)")
+    parser.add_argument("--no-update-only", action="store_true",
+                        help="skip timing ours at 2 · grad_steps (the update rate alone): "
+                             "one compile less")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/brax_sac_peer.json")
     args = parser.parse_args(argv)
@@ -92,15 +95,18 @@ def main(argv=None) -> int:
 
     # Ours: whole iterations, and the update cost alone from grad_steps vs 2 · grad_steps.
     base = time_ours(config, env, train_tasks, args.iterations)
-    double = time_ours(dataclasses.replace(config, grad_steps=2 * config.grad_steps), env,
-                       train_tasks, args.iterations)
-    update_s = (double["seconds_per_iteration"] - base["seconds_per_iteration"]) / config.grad_steps
+    double = None if args.no_update_only else time_ours(
+        dataclasses.replace(config, grad_steps=2 * config.grad_steps), env, train_tasks,
+        args.iterations)
+    update_s = (None if double is None else
+                (double["seconds_per_iteration"] - base["seconds_per_iteration"])
+                / config.grad_steps)
     ours = {
         **base,
         "env_steps_per_s": base["env_steps_per_iteration"] / base["seconds_per_iteration"],
         "grad_steps_per_s": config.grad_steps / base["seconds_per_iteration"],
-        "update_only_grad_steps_per_s": 1.0 / update_s if update_s > 0 else None,
-        "seconds_per_iteration_2x_grad_steps": double["seconds_per_iteration"],
+        "update_only_grad_steps_per_s": 1.0 / update_s if update_s and update_s > 0 else None,
+        "seconds_per_iteration_2x_grad_steps": double and double["seconds_per_iteration"],
     }
     print(f"ours: {ours['env_steps_per_s']:,.0f} env steps/s, {ours['grad_steps_per_s']:,.1f} "
           f"grad steps/s (updates alone {ours['update_only_grad_steps_per_s'] or 0:,.1f}/s)",

@@ -94,6 +94,22 @@ def test_hidden_hole_is_not_detected(robot):
     assert not det.valid
 
 
+@pytest.mark.parametrize("seed", [1, 3])
+def test_detector_reports_which_hole_edges_it_found(seed):
+    """Tip resting on the plate, default mount (10 mm behind the peg): a hole 1.5 mm in front
+    shows only its y edges, one 3.5 mm aside and behind only its x edges, one 1 mm behind
+    nothing, one 5 mm in front everything (``benchmarks.camera_coverage`` maps this)."""
+    robot = SimRobot(ENV, seed=seed)
+    expected = {(0.0, -1.5): (False, True), (0.0, 1.0): (False, False),
+                (-3.5, 1.5): (True, False), (0.0, -5.0): (True, True)}
+    for (dx, dy), edges in expected.items():  # hole centre − tip, mm
+        robot.reset(np.zeros(3))
+        robot.place_tip(np.array([-dx * MM, -dy * MM, 0.0]))
+        det = vision.detect(robot.grab_image(), 0.0)
+        assert det.hole_edges == edges, (dx, dy, det.hole_edges)
+        assert det.valid == all(edges)
+
+
 def test_bad_image_is_an_error():
     with pytest.raises(ValueError, match="uint8"):
         vision.detect(np.zeros((10, 10, 3), np.float32))

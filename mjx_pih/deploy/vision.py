@@ -11,7 +11,8 @@ What is found, from colour and shape alone:
   normal says which of the square's four edges it lies on; an edge's pixels place the centre
   half a hole side beyond it. The side comes from two opposite edges when both are visible,
   else from the peg's edge length (hole side / peg side, scaled by the known tip height).
-  The hole is detected while rim pixels of both edge directions are visible.
+  The hole is detected while rim pixels of both edge directions are visible;
+  ``Detection.hole_edges`` says which directions were (``benchmarks.camera_coverage``).
 
 Only the *signs* of changes of |hole − peg| per image axis are used downstream, so none of
 this needs a calibrated camera.
@@ -32,6 +33,9 @@ class Detection(NamedTuple):
     hole_angle: float  # image angle of a hole edge, rad (mod 90°)
     valid: bool  # both found
     rim: np.ndarray  # (k, 2) rim pixels used (for drawing)
+    # Which of the hole's two edge directions (normals along ±e1 ≈ image u, ±e2 ≈ v) had
+    # enough rim pixels: they place the centre along that direction. ``valid`` needs both.
+    hole_edges: tuple[bool, bool] = (False, False)
 
 
 class DetectorConfig(NamedTuple):
@@ -136,7 +140,7 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     rim &= ((points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1)
             & (points[:, 1] < h - 2))
     points, normals = points[rim], normals[rim]
-    if len(points) < 2 * config.min_rim_pixels:
+    if len(points) < config.min_rim_pixels:  # (validity needs that many per direction)
         return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)
     # Edge frame of the square: angle of the normals mod 90° (circular mean of 4θ).
     theta = np.arctan2(normals[:, 1], normals[:, 0])
@@ -148,21 +152,25 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     on2 = np.abs(n2) > np.cos(np.deg2rad(30))
     depth = config.nominal_tip_depth
     side_guess = config.hole_over_peg * peg_edge * depth / (depth + max(tip_height, 0.0))
-    centre = []
+    centre, found_edges = [], []
     for on, n, e in ((on1, n1, e1), (on2, n2, e2)):
         sides = np.sign(n[on])  # +1: the hole lies towards +e from this edge
         coords = points[on] @ e - 0.5 * sides  # the rim is half a pixel outside the dark
         plus, minus = coords[sides > 0], coords[sides < 0]
-        if len(plus) + len(minus) < config.min_rim_pixels:
-            return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)
-        if len(plus) >= config.min_rim_pixels and len(minus) >= config.min_rim_pixels:
+        found_edges.append(bool(len(plus) + len(minus) >= config.min_rim_pixels))
+        if not found_edges[-1]:
+            centre.append(0.0)
+        elif len(plus) >= config.min_rim_pixels and len(minus) >= config.min_rim_pixels:
             centre.append((plus.mean() + minus.mean()) / 2)
         elif len(plus) >= len(minus):
             centre.append(plus.mean() + side_guess / 2)
         else:
             centre.append(minus.mean() - side_guess / 2)
+    if not all(found_edges):
+        return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points,
+                              hole_edges=tuple(found_edges))
     hole_px = centre[0] * e1 + centre[1] * e2
-    return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points)
+    return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points, (True, True))
 
 
 def draw(image: np.ndarray, detection: Detection) -> np.ndarray:
