@@ -5,7 +5,10 @@
 #
 # Stages:
 #   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
-#                per-seed exports; then brax SAC beside our learner (a timing, alone too).
+#                per-seed exports. 60 iterations take ≈ 520 s on an H100 (49 s compile,
+#                ≈ 330 s training, the rest evaluation): pass MAX_TRAIN_S 330.
+#   peer         brax SAC beside our learner (a timing, alone too), then the env
+#                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting: OP, MP and MR (× 3 seeds) and SAC from
 #                scratch as four concurrent processes on the one GPU, plus the MP-camera agent
 #                for deployment (train_pearl, motion_source=camera, exported).
@@ -34,10 +37,15 @@ run() {  # run NAME ARGS...: a time-limited python -m, logged
 
 case $stage in
 learner)
-    run train_mp benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 --eval-every 10 \
+    run train_mp benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 --eval-every 20 \
         --test-tasks 16 --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
         --out "$work/train_pearl_mp_paper.json"
-    budget=${BRAX_S:-200} run brax_peer benchmarks.brax_sac_peer --out "$work/brax_sac_peer.json"
+    ;;
+peer)
+    budget=${BRAX_S:-300} run brax_peer benchmarks.brax_sac_peer --preset "$preset" \
+        --out "$work/brax_sac_peer.json"
+    budget=${THROUGHPUT_S:-200} run env_throughput benchmarks.env_throughput \
+        --sizes 1024 4096 16384 --solver-sweep 4/6 --out "$work/env_throughput.json"
     ;;
 position)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -63,7 +71,7 @@ orientation)
     wait
     ;;
 *)
-    echo "unknown stage $stage (learner | position | orientation)" >&2
+    echo "unknown stage $stage (learner | peer | position | orientation)" >&2
     exit 2
     ;;
 esac
