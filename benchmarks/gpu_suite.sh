@@ -9,21 +9,21 @@
 #                ≈ 330 s training, the rest evaluation): pass MAX_TRAIN_S 330.
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
-#   position     compare_variants, position setting: OP, MP and MR (× 3 seeds) and SAC from
-#                scratch as four concurrent processes on the one GPU, plus the MP-camera agent
-#                for deployment (train_pearl, motion_source=camera, exported).
-#   orientation  compare_variants, yaw setting: OP and MP concurrently.
+#   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
+#                VARIANT=SAC (SAC from scratch, reward m, on test tasks).
+#   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP.
+#   camera       the MP agent trained with camera m (× 3 seeds), exported for deployment.
 #
 # Each process gets a time limit so the stage always ends in time to pack its results:
-# everything lands in OUT_DIR/STAGE.tar (results JSONs, figures, exports, logs). Concurrent
-# processes share the GPU, so only the "learner" stage's timings are clean; the others record
-# their own wall clock, which is the benchmark's.
+# everything lands in OUT_DIR/STAGE[_VARIANT].tar (results JSONs, figures, exports, logs).
+# Every stage runs alone on the GPU, so its timings are clean. Merge the comparison's parts
+# with compare_variants --merge.
 set -u
 stage=${1:?stage}
 out=${2:?out dir}
 max_train_s=${3:-300}
 preset=${PRESET:-paper}  # PRESET=smoke: a CPU dry run of a stage
-work=/tmp/gpu_suite/$stage
+work=/tmp/gpu_suite/$stage${VARIANT:+_$VARIANT}
 mkdir -p "$work" "$out"
 export PYTHONUNBUFFERED=1
 budget=$((max_train_s + 200))  # training, then compile and evaluation
@@ -47,33 +47,30 @@ peer)
     budget=${THROUGHPUT_S:-200} run env_throughput benchmarks.env_throughput \
         --sizes 1024 4096 16384 --solver-sweep 4/6 --out "$work/env_throughput.json"
     ;;
-position)
-    export XLA_PYTHON_CLIENT_PREALLOCATE=false
-    for v in OP MP MR; do
-        run "cmp_$v" benchmarks.compare_variants --setting position --variants "$v" \
+position | orientation)
+    # One variant per command: at the paper preset one variant's 3 seeds alone fill it
+    # (MP in the learner stage: ≈ 520 s for 60 iterations on an H100).
+    variant=${VARIANT:?VARIANT=OP, MP or MR (orientation: OP or MP), or SAC (position)}
+    if [ "$variant" = SAC ]; then
+        run cmp_sac benchmarks.compare_variants --setting "$stage" --variants --preset "$preset" \
+            --sac-tasks 4 --max-train-s "$max_train_s" --tag _sac --out-dir "$work/compare"
+    else
+        run "cmp_$variant" benchmarks.compare_variants --setting "$stage" --variants "$variant" \
             --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
-            --tag "_$v" --out-dir "$work/compare" &
-    done
-    run cmp_sac benchmarks.compare_variants --setting position --variants --preset "$preset" \
-        --sac-tasks 4 --tag _sac --out-dir "$work/compare" &
+            --tag "_$variant" --out-dir "$work/compare"
+    fi
+    ;;
+camera)
+    # The MP agent trained with camera m, exported for deployment on the CPU sim robot.
     run train_mp_camera benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 \
         --set motion_source=camera --eval-every 20 --max-train-s "$max_train_s" \
-        --export-dir "$work/export_mp_camera" --out "$work/train_pearl_mp_paper_camera.json" &
-    wait
-    ;;
-orientation)
-    export XLA_PYTHON_CLIENT_PREALLOCATE=false
-    for v in OP MP; do
-        run "cmp_$v" benchmarks.compare_variants --setting orientation --variants "$v" \
-            --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
-            --tag "_$v" --out-dir "$work/compare" &
-    done
-    wait
+        --export-dir "$work/export_mp_camera" --out "$work/train_pearl_mp_paper_camera.json"
     ;;
 *)
-    echo "unknown stage $stage (learner | peer | position | orientation)" >&2
+    echo "unknown stage $stage (learner | peer | position | orientation | camera)" >&2
     exit 2
     ;;
 esac
-tar -C "$(dirname "$work")" -cf "$out/$stage.tar" "$stage"
-echo "packed $out/$stage.tar"
+name=$(basename "$work")
+tar -C "$(dirname "$work")" -cf "$out/$name.tar" "$name"
+echo "packed $out/$name.tar"
