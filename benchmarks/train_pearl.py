@@ -86,15 +86,23 @@ def main(argv=None) -> int:
     init = jax.jit(jax.vmap(trainer.init))
     iteration = jax.jit(jax.vmap(trainer.iteration))
 
-    def success(params, tasks, key, deterministic=False):
+    def success(params, tasks, key, deterministic):
         result = adapt(trainer, params, tasks, key, args.adapt_steps, "single", args.trials,
                        deterministic)
         per_task = (result.first_success <= args.adapt_steps).reshape(tasks.shape[0], -1)
         return jnp.mean(per_task, axis=1)  # (tasks,)
 
-    evaluate = jax.jit(jax.vmap(success, in_axes=(0, None, 0)))
-    evaluate_mean = jax.jit(jax.vmap(lambda p, t, k: success(p, t, k, True),
-                                     in_axes=(0, None, 0)))
+    # Training and test tasks in one batch, sampled or mean actions a traced flag: one
+    # compile for every evaluation. (Four functions made the first evaluation on an H100
+    # take ≈ 60 s more than later ones.)
+    all_tasks = jnp.asarray(np.concatenate([train_tasks, test_tasks]))
+    n_train = len(train_tasks)
+    evaluate_all = jax.jit(jax.vmap(success, in_axes=(0, None, 0, None)))
+
+    def evaluate(params, keys, deterministic=False):
+        """Per-seed, per-task success (seeds, tasks) on the training and the test tasks."""
+        per_task = np.asarray(evaluate_all(params, all_tasks, keys, jnp.asarray(deterministic)))
+        return per_task[:, :n_train], per_task[:, n_train:]
     device = jax.devices()[0]
     print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
           f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
@@ -119,9 +127,8 @@ def main(argv=None) -> int:
         if args.eval_every and done % args.eval_every == 0 and done < config.iterations:
             t_eval = time.perf_counter()
             k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
-            tr = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k)).mean(1)
-            te = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k)).mean(1)
-            tr_d = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k)).mean(1)
+            tr, te = (x.mean(1) for x in evaluate(state.params, k))
+            tr_d = evaluate(state.params, k, True)[0].mean(1)
             best.offer(state.params, tr, done)
             eval_during_s += time.perf_counter() - t_eval
             history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
@@ -152,16 +159,13 @@ def main(argv=None) -> int:
     train_s = time.perf_counter() - t_train - eval_during_s
     k = jax.random.split(jax.random.PRNGKey(7), args.seeds)
     t0 = time.perf_counter()
-    train_success = np.asarray(evaluate(state.params, jnp.asarray(train_tasks), k))
-    test_success = np.asarray(evaluate(state.params, jnp.asarray(test_tasks), k))
-    train_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(train_tasks), k))
-    test_mean = np.asarray(evaluate_mean(state.params, jnp.asarray(test_tasks), k))
+    train_success, test_success = evaluate(state.params, k)
+    train_mean, test_mean = evaluate(state.params, k, True)
     eval_s = time.perf_counter() - t0
     best.offer(state.params, train_success.mean(1), done)
     # The best snapshot, evaluated afresh: its selection score is biased upwards.
     k = jax.random.split(jax.random.PRNGKey(8), args.seeds)
-    best_train = np.asarray(evaluate(best.params, jnp.asarray(train_tasks), k)).mean(1)
-    best_test = np.asarray(evaluate(best.params, jnp.asarray(test_tasks), k)).mean(1)
+    best_train, best_test = (x.mean(1) for x in evaluate(best.params, k))
     wall_s = time.perf_counter() - t_start
     env_steps = int(state.env_steps[0]) * args.seeds
     grad_steps = int(state.grad_steps[0]) * args.seeds

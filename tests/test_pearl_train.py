@@ -139,6 +139,20 @@ def test_adaptation_updates_at_stated_moments(success_radius, mode, updates, fir
     assert curve.shape == (30,) and float(curve[-1]) == (1.0 if first <= 30 else 0.0)
 
 
+def test_mean_actions_flag_may_be_traced():
+    """One compile serves sampled and mean actions (``benchmarks.train_pearl``): the traced
+    flag gives what the Python flag gives, and the two action choices differ."""
+    env = PointGoalEnv(PointConfig(success_radius=1e-9))
+    trainer, params = _trained_params(env)
+    tasks, key = jnp.asarray(env.tasks(3)), jax.random.PRNGKey(3)
+    traced = jax.jit(lambda flag: adapt(trainer, params, tasks, key, 10, "single", 2,
+                                        flag).returns)
+    for flag in (False, True):
+        static = adapt(trainer, params, tasks, key, 10, "single", 2, flag).returns
+        np.testing.assert_allclose(traced(jnp.asarray(flag)), static, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(traced(jnp.asarray(True)), traced(jnp.asarray(False)))
+
+
 def test_bad_config_and_cli_errors_before_compile():
     from train.cli import parse_args
 

@@ -35,7 +35,7 @@ class AdaptationResult(NamedTuple):
 
 
 def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
-          trials_per_task: int = 1, deterministic: bool = False) -> AdaptationResult:
+          trials_per_task: int = 1, deterministic=False) -> AdaptationResult:
     """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task."""
     if mode not in MODES:
         raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
@@ -59,7 +59,8 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         k_z, k_a = jax.random.split(k)
         mean, log_std = trainer.networks.policy.apply(params["policy"],
                                                       state.obs * scales["obs"], z)
-        action = jnp.tanh(mean) if deterministic else sample_action(k_a, mean, log_std)[0]
+        # A where, not an if: ``deterministic`` may be traced (one compile for both).
+        action = jnp.where(deterministic, jnp.tanh(mean), sample_action(k_a, mean, log_std)[0])
         nxt = jax.vmap(env.step)(state, action)
         step = transition(state, action, nxt, motion_key)
         new_mean, new_var = trainer.networks.encoder.apply(
