@@ -128,13 +128,14 @@ def main(argv=None) -> int:
             t_eval = time.perf_counter()
             k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
             tr, te = (x.mean(1) for x in evaluate(state.params, k))
-            tr_d = evaluate(state.params, k, True)[0].mean(1)
+            tr_d, te_d = (x.mean(1) for x in evaluate(state.params, k, True))
             best.offer(state.params, tr, done)
             eval_during_s += time.perf_counter() - t_eval
             history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
                             "train_seconds": time.perf_counter() - t_train - eval_during_s,
                             "train_success": tr.tolist(), "test_success": te.tolist(),
-                            "train_success_mean_actions": tr_d.tolist()})
+                            "train_success_mean_actions": tr_d.tolist(),
+                            "test_success_mean_actions": te_d.tolist()})
             print(f"  eval @ {done}: train {np.round(tr, 3).tolist()} test "
                   f"{np.round(te, 3).tolist()} (mean actions: train "
                   f"{np.round(tr_d, 3).tolist()})", flush=True)
