@@ -71,15 +71,21 @@ def ring_summary(codes: np.ndarray, offsets_mm) -> list[dict]:
     for lo, hi in RINGS_MM:
         cells = (radius >= lo) & (radius < hi)
         c = codes[cells]
-        rows.append({"ring_mm": [lo, hi], "cells": int(cells.sum()),
-                     "both": float(np.mean(c == BOTH)),
-                     "x_only": float(np.mean(c == X_ONLY)),
-                     "y_only": float(np.mean(c == Y_ONLY)),
-                     "at_least_one": float(np.mean(c != NONE))})
+        row = {"ring_mm": [lo, hi], "cells": int(cells.sum())}
+        for key, hit in (("both", c == BOTH), ("x_only", c == X_ONLY), ("y_only", c == Y_ONLY),
+                         ("at_least_one", c != NONE)):
+            row[key] = float(np.mean(hit)) if c.size else None  # a ring past the grid: None
+        rows.append(row)
     return rows
 
 
-def plot(path: str, maps: dict, offsets_mm) -> None:
+def _ring_text(rings: list[dict]) -> str:
+    return "both seen " + ", ".join(
+        f"{r['ring_mm'][0]:g}-{r['ring_mm'][1]:g} mm {100 * r['both']:.0f} %" for r in rings
+        if r["both"] is not None)
+
+
+def plot(path: str, names: list[str], maps: list[np.ndarray], offsets_mm) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,18 +94,18 @@ def plot(path: str, maps: dict, offsets_mm) -> None:
     from matplotlib.patches import Circle, Patch
 
     colours = ["#d9d9d9", "#f4a261", "#2a9d8f", "#264653"]
-    names = ["neither", "x edges only", "y edges only", "both (camera m)"]
+    labels = ["neither", "x edges only", "y edges only", "both (camera m)"]
     fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.9), squeeze=False)
     step = offsets_mm[1] - offsets_mm[0]
     extent = [offsets_mm[0] - step / 2, offsets_mm[-1] + step / 2] * 2
-    for ax, (name, codes) in zip(axes[0], maps.items()):
+    for ax, name, codes in zip(axes[0], names, maps):
         ax.imshow(codes, origin="lower", extent=extent, cmap=ListedColormap(colours),
                   vmin=0, vmax=3, interpolation="nearest")
         ax.add_patch(Circle((0, 0), 0.6, fill=False, color="white", lw=1.2))
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("hole − tip, x (mm)")
         ax.set_ylabel("hole − tip, y (mm)")
-    fig.legend(handles=[Patch(color=c, label=n) for c, n in zip(colours, names)],
+    fig.legend(handles=[Patch(color=c, label=n) for c, n in zip(colours, labels)],
                loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle("Hole detection by offset (white circle: 0.6 mm capture range)", fontsize=10)
     fig.tight_layout(rect=(0, 0.1, 1, 0.95))
@@ -128,25 +134,22 @@ def main(argv=None) -> int:
     offsets = np.round(np.arange(-args.extent_mm, args.extent_mm + 1e-9, args.step_mm), 6)
 
     t0 = time.perf_counter()
-    maps, mounts = {}, []
+    names, all_codes, mounts = [], [], []
     for k, mount in enumerate(args.mounts):
         codes = coverage_map(mount, offsets, args.height_mm, args.seed + k)
         name = "mount ({:g}, {:g}, {:g}) mm".format(*mount)
-        maps[name] = codes
+        names.append(name)
+        all_codes.append(codes)
         rings = ring_summary(codes, offsets)
         mounts.append({"mount_mm": list(mount), "codes": codes.tolist(), "rings": rings})
-        print(f"{name}: both seen " + ", ".join(
-            f"{r['ring_mm'][0]:g}-{r['ring_mm'][1]:g} mm {100 * r['both']:.0f} %"
-            for r in rings), flush=True)
+        print(f"{name}: {_ring_text(rings)}", flush=True)
     pairs = []
-    for (a, ma), (b, mb) in itertools.combinations(enumerate(mounts), 2):
-        union = np.where((np.asarray(ma["codes"]) == BOTH) | (np.asarray(mb["codes"]) == BOTH),
-                         BOTH, NONE)
+    for (a, codes_a), (b, codes_b) in itertools.combinations(enumerate(all_codes), 2):
+        union = np.where((codes_a == BOTH) | (codes_b == BOTH), BOTH, NONE)
         rings = ring_summary(union, offsets)
-        pairs.append({"mounts_mm": [ma["mount_mm"], mb["mount_mm"]], "rings": rings})
-        print(f"mounts {a} + {b} together: both seen " + ", ".join(
-            f"{r['ring_mm'][0]:g}-{r['ring_mm'][1]:g} mm {100 * r['both']:.0f} %"
-            for r in rings), flush=True)
+        pairs.append({"mounts_mm": [mounts[a]["mount_mm"], mounts[b]["mount_mm"]],
+                      "rings": rings})
+        print(f"mounts {a} + {b} together: {_ring_text(rings)}", flush=True)
     result = {
         **run_header("camera_coverage", "benchmarks.camera_coverage", argv, args.commit),
         "offsets_mm": offsets.tolist(),
@@ -159,7 +162,7 @@ def main(argv=None) -> int:
     }
     write_result(args.out, result)
     if args.plot:
-        plot(args.plot, maps, offsets)
+        plot(args.plot, names, all_codes, offsets)
     return 0
 
 

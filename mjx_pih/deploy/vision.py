@@ -152,25 +152,25 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     on2 = np.abs(n2) > np.cos(np.deg2rad(30))
     depth = config.nominal_tip_depth
     side_guess = config.hole_over_peg * peg_edge * depth / (depth + max(tip_height, 0.0))
-    centre, found_edges = [], []
+    edges = []  # per direction: rim coordinates on the + and − sides of the hole
     for on, n, e in ((on1, n1, e1), (on2, n2, e2)):
         sides = np.sign(n[on])  # +1: the hole lies towards +e from this edge
         coords = points[on] @ e - 0.5 * sides  # the rim is half a pixel outside the dark
-        plus, minus = coords[sides > 0], coords[sides < 0]
-        found_edges.append(bool(len(plus) + len(minus) >= config.min_rim_pixels))
-        if not found_edges[-1]:
-            centre.append(0.0)
-        elif len(plus) >= config.min_rim_pixels and len(minus) >= config.min_rim_pixels:
+        edges.append((coords[sides > 0], coords[sides < 0]))
+    found_edges = tuple(bool(len(p) + len(m) >= config.min_rim_pixels) for p, m in edges)
+    if not all(found_edges):
+        return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points,
+                              hole_edges=found_edges)
+    centre = []
+    for plus, minus in edges:
+        if len(plus) >= config.min_rim_pixels and len(minus) >= config.min_rim_pixels:
             centre.append((plus.mean() + minus.mean()) / 2)
         elif len(plus) >= len(minus):
             centre.append(plus.mean() + side_guess / 2)
         else:
             centre.append(minus.mean() - side_guess / 2)
-    if not all(found_edges):
-        return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points,
-                              hole_edges=tuple(found_edges))
     hole_px = centre[0] * e1 + centre[1] * e2
-    return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points, (True, True))
+    return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points, found_edges)
 
 
 def draw(image: np.ndarray, detection: Detection) -> np.ndarray:

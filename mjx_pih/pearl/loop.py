@@ -43,8 +43,8 @@ class Snapshot(NamedTuple):
 
 
 def _snapshot(state) -> dict[str, Any]:
-    return {"params": state.params, "env_steps": state.env_steps,
-            "grad_steps": state.grad_steps}
+    """A state's Snapshot fields, as the dict orbax saves and restores."""
+    return Snapshot(state.params, state.env_steps, state.grad_steps)._asdict()
 
 
 def _best_dir(run_dir: str) -> str:
