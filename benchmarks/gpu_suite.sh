@@ -14,8 +14,10 @@
 #   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP.
 #   camera       the MP agent trained with camera m (× 3 seeds), exported for deployment.
 #
-# Each process gets a time limit so the stage always ends in time to pack its results:
-# everything lands in OUT_DIR/STAGE[_VARIANT].tar (results JSONs, figures, exports, logs).
+# Each process gets a time limit so the stage ends inside one command. Everything is written
+# straight into OUT_DIR/STAGE[_VARIANT]/ (results JSONs, figures, exports, logs), so a command
+# cut off from outside (a machine taken back, a device budget running out) still returns the
+# JSON of its last evaluation.
 # Every stage runs alone on the GPU, so its timings are clean. Merge the comparison's parts
 # with compare_variants --merge.
 set -u
@@ -23,8 +25,8 @@ stage=${1:?stage}
 out=${2:?out dir}
 max_train_s=${3:-300}
 preset=${PRESET:-paper}  # PRESET=smoke: a CPU dry run of a stage
-work=/tmp/gpu_suite/$stage${VARIANT:+_$VARIANT}
-mkdir -p "$work" "$out"
+work=$out/$stage${VARIANT:+_$VARIANT}
+mkdir -p "$work"
 export PYTHONUNBUFFERED=1
 budget=$((max_train_s + 200))  # training, then compile and evaluation
 
@@ -71,6 +73,4 @@ camera)
     exit 2
     ;;
 esac
-name=$(basename "$work")
-tar -C "$(dirname "$work")" -cf "$out/$name.tar" "$name"
-echo "packed $out/$name.tar"
+echo "results in $work"
