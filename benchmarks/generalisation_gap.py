@@ -21,10 +21,10 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
-from mjx_pih.env_config import EnvConfig, tuples
-from mjx_pih.pearl.config import PearlConfig
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.export import pearl_config_from_dict
 
 BIN_EDGES_MM = (0.0, 1.0, 1.5, 2.0, 3.0, 5.0)
 ON_TASK_MM = 0.05  # a training episode's hole lies on a training hole (rounding only)
@@ -32,9 +32,8 @@ ON_TASK_MM = 0.05  # a training episode's hole lies on a training hole (rounding
 
 def training_holes_mm(manifest: dict) -> np.ndarray:
     """The agent's training holes (x, y) in mm, from its manifest's pearl_config."""
-    # Agents exported before task_layout existed drew their training tasks i.i.d. uniform.
-    fields = {"task_layout": "uniform", **tuples(manifest["pearl_config"])}
-    return np.asarray(PearlConfig(**fields).training_tasks(EnvConfig()))[:, :2] * 1e3
+    pearl = pearl_config_from_dict(manifest["pearl_config"])
+    return np.asarray(pearl.training_tasks(EnvConfig()))[:, :2] * 1e3
 
 
 def nearest_mm(holes: np.ndarray, train: np.ndarray) -> np.ndarray:
@@ -71,7 +70,8 @@ def analyse(path: str) -> dict:
     holes, success = episodes(result, "test")
     distance = nearest_mm(holes, train)
     return {
-        "file": os.path.basename(path), "motion": result.get("motion"),
+        "file": os.path.basename(path), "device": result["device"],
+        "commit": result["commit"], "motion": result.get("motion"),
         "num_train_tasks": len(train), "train_success_rate": result["success_rate"]["train"],
         "test_success_rate": result["success_rate"]["test"],
         "test_nearest_train_mm": distance.round(3).tolist(), "test_success": success.tolist(),
@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--plot", default=None, help="PNG of every episode (optional)")
     parser.add_argument("--coverage-tasks", type=int, nargs="*", default=[8, 16, 64],
                         help="training-set sizes whose test-hole coverage to report")
+    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     args = parser.parse_args(argv)
     missing = [p for p in args.results if not os.path.isfile(p)]
     if missing:
@@ -149,10 +150,10 @@ def main(argv=None) -> int:
         print(f"{row['num_train_tasks']} training holes: test holes within 1 / 1.5 / 2 mm "
               f"{percent(row['within_1_mm'])} / {percent(row['within_1.5_mm'])} / "
               f"{percent(row['within_2_mm'])}, max {row['max_mm']:.2f} mm")
-    command = " ".join(["python -m benchmarks.generalisation_gap",
-                        *(sys.argv[1:] if argv is None else argv)])
-    write_result(args.out, {"benchmark": "generalisation_gap", "command": command,
-                            "bin_edges_mm": list(BIN_EDGES_MM),
+    # The header's device is where this ran (the coverage); each run keeps its own.
+    header = run_header("generalisation_gap", "benchmarks.generalisation_gap", argv,
+                        args.commit)
+    write_result(args.out, {**header, "bin_edges_mm": list(BIN_EDGES_MM),
                             "pooled_success_by_distance": pooled, "coverage": spread,
                             "runs": rows})
     if args.plot:

@@ -66,15 +66,19 @@ def export_params(params, pearl: PearlConfig, env_config: EnvConfig, out_dir: st
     return export_format.write(out_dir, arrays, manifest)
 
 
+def pearl_config_from_dict(fields: dict) -> PearlConfig:
+    """The PearlConfig ``dataclasses.asdict`` wrote (a run's config.json, a manifest)."""
+    # Runs written before these fields existed drew their training tasks i.i.d. uniform and
+    # aimed α at an entropy of −dim A.
+    older = {"task_layout": "uniform", "target_entropy_per_dim": -1.0}
+    return PearlConfig(**{**older, **tuples(fields)})
+
+
 def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
     """The PearlConfig and EnvConfig a training run wrote into ``config.json``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         raw = json.load(f)
-    # Runs written before these fields existed drew their training tasks i.i.d. uniform and
-    # aimed α at an entropy of −dim A.
-    older = {"task_layout": "uniform", "target_entropy_per_dim": -1.0}
-    pearl = PearlConfig(**{**older, **tuples(raw["pearl"])})
-    return pearl, EnvConfig.from_dict(raw["env"])
+    return pearl_config_from_dict(raw["pearl"]), EnvConfig.from_dict(raw["env"])
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,

@@ -23,7 +23,8 @@ def _result(tmp_path, train_offset_mm=0.0):
     train = gap.training_holes_mm(manifest)
     episode = lambda hole, ok: {"task_mm": [*map(float, hole), 0.0], "success": ok}
     result = {
-        "benchmark": "deploy_sim", "motion": "camera", "export_manifest": manifest,
+        "benchmark": "deploy_sim", "device": "cpu", "commit": "abc", "motion": "camera",
+        "export_manifest": manifest,
         "success_rate": {"train": 1.0, "test": 0.5},
         "summaries": {
             "train": {"per_episode": [episode(h + train_offset_mm, True) for h in train]},
