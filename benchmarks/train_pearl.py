@@ -37,7 +37,7 @@ from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.train import make_trainer
 
 TRACED = ("critic_loss", "q_mean", "alpha", "entropy", "kl", "prior_success",
-          "posterior_success")
+          "posterior_success", "critic_grad_norm")
 
 
 def main(argv=None) -> int:

@@ -68,6 +68,9 @@ class PearlConfig:
     """RL replay capacity per task."""
     learning_rate: float = 3e-4
     """Adam learning rate of all networks (oyster: 3e-4)."""
+    max_grad_norm: float = 0.0
+    """Clip each network's gradient to this global norm before Adam; 0 turns clipping off
+    (oyster clips nothing). A knob for the late critic-loss growth seen in long runs."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
@@ -116,6 +119,9 @@ class PearlConfig:
                              f"{self.num_train_tasks}")
         if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
             raise ValueError("gamma must be in (0, 1) and tau in (0, 1]")
+        if self.max_grad_norm < 0:
+            raise ValueError(f"max_grad_norm must be >= 0 (0: no clipping), got "
+                             f"{self.max_grad_norm}")
         if self.learning_rate <= 0 or self.kl_weight < 0 or self.reward_scale <= 0:
             raise ValueError("learning_rate and reward_scale must be > 0, kl_weight >= 0")
 

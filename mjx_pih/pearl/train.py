@@ -90,6 +90,8 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         networks, config.gamma, config.kl_weight, target_entropy=target_entropy,
         use_context=config.use_context, sac_form=config.sac_form)
     optimizer = optax.adam(config.learning_rate)
+    if config.max_grad_norm > 0:  # off: plain Adam, so older checkpoints' state still fits
+        optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optimizer)
     envs = num_tasks * config.envs_per_task
     env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
     prior_steps = config.prior_episodes * length
@@ -187,6 +189,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         metrics = {k: v for k, v in {**c_metrics, **a_metrics, **v_metrics}.items()
                    if k not in ("z", "log_prob")}
         metrics["alpha"] = jnp.exp(log_alpha)
+        metrics["critic_grad_norm"] = optax.global_norm(c_grad)  # before any clipping
         return new, metrics
 
     def iteration(state: TrainingState):
