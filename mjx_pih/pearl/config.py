@@ -70,7 +70,16 @@ class PearlConfig:
     """Adam learning rate of all networks (oyster: 3e-4)."""
     max_grad_norm: float = 0.0
     """Clip each network's gradient to this global norm before Adam; 0 turns clipping off
-    (oyster clips nothing). A knob for the late critic-loss growth seen in long runs."""
+    (oyster clips nothing; the default, so configs saved before this field load as trained).
+
+    The presets clip at 10. The critic's gradient norm is typically 2–4 at smoke sizes,
+    with spikes to 80–200 (the first updates, and later ones). Measured on CPSH with camera
+    m (CPU, smoke sizes, 200 iterations × 50 updates, benchmarks/results/
+    train_pearl_mp_cpu_200it_g50_camera*.json), success on training tasks unclipped →
+    clipped at 10:
+    seed 0: 43 → 79 % at iteration 100, 95 → 99 % at the end;
+    seed 1: 47 → 88 % at iteration 100, 19 → 72.5 % at the end (the unclipped run
+    collapsed late)."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
@@ -137,11 +146,11 @@ PRESETS = {
     # train_pearl_mp_cpu_kl0001.json, which ran these sizes).
     "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=200, meta_batch=8,
                          batch_size=128, context_batch=64, replay_capacity=5_000,
-                         iterations=24),
+                         iterations=24, max_grad_norm=10.0),
     # The GPU run of the issue: many tasks and envs, many updates per iteration.
     "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=500,
                          meta_batch=16, batch_size=256, context_batch=100,
-                         replay_capacity=50_000, iterations=60),
+                         replay_capacity=50_000, iterations=60, max_grad_norm=10.0),
 }
 
 
