@@ -79,7 +79,10 @@ class PearlConfig:
     clipped at 10:
     seed 0: 43 → 79 % at iteration 100, 95 → 99 % at the end;
     seed 1: 47 → 88 % at iteration 100, 19 → 72.5 % at the end (the unclipped run
-    collapsed late)."""
+    collapsed late);
+    seed 2: 59 → 64 % at iteration 100, 47.5 → 64 % at the end.
+    Clipping does not stop the late growth of the critic loss and gradient norm (seed 2:
+    critic loss 0.06 → 0.7 clipped, → 1.6 unclipped), which is still open."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
