@@ -46,24 +46,22 @@ def test_iteration_is_traced_once(env):
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
-def test_gradient_clipping_bounds_the_first_update(env):
-    """Adam's first step is ±lr per weight whatever the gradient's size, so compare the
-    clipped gradient Adam sees: with a tiny max_grad_norm its norm is the limit, and the
-    logged critic_grad_norm is the raw norm, above it."""
+def test_gradient_clipping_bounds_what_adam_sees(env):
+    """Adam's step is about ±lr per weight whatever the gradient's size, so check the
+    gradients Adam received: with a tiny max_grad_norm each is clipped to the limit, so
+    their running mean (Adam's first moment) is within it, while the logged
+    critic_grad_norm is the raw norm, above it."""
     clipped = dataclasses.replace(TINY, max_grad_norm=1e-3)
     trainer = make_trainer(env, clipped, env.tasks(TINY.num_train_tasks))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    # The chained optimizer's state: (clip state, Adam state); Adam's first moment after one
-    # step is (1 − β1) × the gradient it received.
-    state, metrics = jax.jit(trainer.iteration)(state)
+    state, metrics = jax.jit(trainer.iteration)(state)  # TINY.grad_steps updates
     assert float(metrics["critic_grad_norm"]) > 1e-3
-    adam_state = state.opt_critic[1][0]
-    plain = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
-    plain_state = jax.jit(plain.init)(jax.random.PRNGKey(0))
-    assert not isinstance(plain_state.opt_critic[0], optax.EmptyState)  # plain Adam
-    # every step's gradient was clipped to 1e-3, so no first moment can exceed it
+    adam_state = state.opt_critic[1][0]  # the chain's state: (clip, (Adam, …))
     mu_norm = float(optax.global_norm(adam_state.mu))
     assert 0 < mu_norm <= 1e-3 * (1 + 1e-5)
+    plain = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
+    plain_state = jax.jit(plain.init)(jax.random.PRNGKey(0))
+    assert isinstance(plain_state.opt_critic[0], optax.ScaleByAdamState)  # no clip stage
     with pytest.raises(ValueError, match="max_grad_norm"):
         PearlConfig(max_grad_norm=-1.0)
 

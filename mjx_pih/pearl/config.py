@@ -69,12 +69,15 @@ class PearlConfig:
     learning_rate: float = 3e-4
     """Adam learning rate of all networks (oyster: 3e-4)."""
     max_grad_norm: float = 0.0
-    """Clip each network's gradient to this global norm before Adam; 0 turns clipping off
-    (oyster clips nothing; the default, so configs saved before this field load as trained).
+    """Clip each optimizer's gradient (critic with encoder, policy, α, V) to this global
+    norm before Adam; 0 turns clipping off (oyster clips nothing; the default, so configs
+    saved before this field load as trained).
 
-    The presets clip at 10. The critic's gradient norm is typically 2–4 at smoke sizes,
-    with spikes to 80–200 (the first updates, and later ones). Measured on CPSH with camera
-    m (CPU, smoke sizes, 200 iterations × 50 updates, benchmarks/results/
+    The presets clip at 10. The critic's gradient norm (``critic_grad_norm``, the mean over
+    an iteration's updates) is 130–2200 in the first iteration, up to 83 in the next few,
+    median 1.0–1.3 from iteration 3 to 100 at smoke sizes, and median 2.6–6 after it, 15 at
+    most (the three runs below that trace it). Measured on CPSH with camera m (CPU, smoke
+    sizes, 200 iterations × 50 updates, benchmarks/results/
     train_pearl_mp_cpu_200it_g50_camera*.json), success on training tasks unclipped →
     clipped at 10:
     seed 0: 43 → 79 % at iteration 100, 95 → 99 % at the end;
