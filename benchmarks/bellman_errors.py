@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import run_header, write_result
+from benchmarks.train_pearl import parse_overrides
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl import buffers
@@ -35,8 +36,14 @@ from mjx_pih.pearl.train import make_trainer
 MM = 1e-3
 
 
-def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
-    """Per-transition squared Bellman error (mean over the twin Q) and the poses, (tasks, n)."""
+def transition_errors(trainer, state, tasks, target_keys: int = 8) -> dict[str, np.ndarray]:
+    """Per-transition squared Bellman error (mean over the twin Q) and the poses, (tasks, n).
+
+    The soft target is stochastic (the next action is sampled), so the critic's loss splits
+    into a fit error and the target's own noise: E_k[(Q − T_k)²] = (Q − E_k T_k)² + Var_k T_k.
+    ``target_keys`` draws of the next action estimate both ("fit", "noise"); "error" is the
+    first draw's, as one training update sees it. "sat" is the fraction of the policy's
+    next-action dimensions with |tanh(mean)| > 0.99 (the squash saturated)."""
     config, networks, scales = trainer.config, trainer.networks, trainer.scales
     ctx = buffers.sample(state.encoder_buffer, jax.random.PRNGKey(1),
                          jnp.arange(tasks.shape[0]), config.context_batch)
@@ -51,10 +58,18 @@ def transition_errors(trainer, state, tasks) -> dict[str, np.ndarray]:
     z = jnp.repeat(z[:, None], n, axis=1)
     q = networks.q.apply(state.params["q"], obs, data.action, z)
     scaled = data._replace(obs=obs, next_obs=next_obs, reward=reward)
-    target = trainer.bellman_target(state.target_v if config.sac_form == "v_network" else state.target_q,
-                            state.params["policy"], state.log_alpha, scaled, z,
-                            jax.random.PRNGKey(2))
+    target_params = state.target_v if config.sac_form == "v_network" else state.target_q
+    targets = jax.vmap(lambda key: trainer.bellman_target(
+        target_params, state.params["policy"], state.log_alpha, scaled, z, key))(
+        jax.random.split(jax.random.PRNGKey(2), target_keys))
+    target = targets[0]
+    mean_target = jnp.mean(targets, axis=0)
+    next_mean, next_log_std = networks.policy.apply(state.params["policy"], next_obs, z)
     return {"error": np.asarray(jnp.mean((q - target[..., None]) ** 2, axis=-1)),
+            "fit": np.asarray(jnp.mean((q - mean_target[..., None]) ** 2, axis=-1)),
+            "noise": np.asarray(jnp.var(targets, axis=0)),
+            "sat": np.asarray(jnp.mean(jnp.abs(jnp.tanh(next_mean)) > 0.99, axis=-1)),
+            "next_log_std": np.asarray(jnp.mean(next_log_std, axis=-1)),
             "q": np.asarray(jnp.mean(q, -1)), "target": np.asarray(target),
             "obs": np.asarray(data.obs), "next_obs": np.asarray(data.next_obs),
             "done": np.asarray(data.done)}
@@ -77,8 +92,21 @@ def buckets(e: dict, tasks: np.ndarray, max_step_mm: float) -> dict:
     for name, mask in masks.items():
         out[name] = {"fraction": float(mask.mean()),
                      "mean_error": float(err[mask].mean()) if mask.any() else None,
-                     "share_of_error": float(err[mask].sum() / err.sum())}
+                     "share_of_error": float(err[mask].sum() / err.sum()),
+                     "mean_target_noise": float(e["noise"][mask].mean()) if mask.any() else None}
     return out
+
+
+def summary(e: dict, alpha: float) -> dict:
+    """Buffer-wide means of ``transition_errors``: the error, its fit / noise split, and the
+    policy's saturation and log-std at the next observations."""
+    return {"alpha": alpha, "mean_error": float(e["error"].mean()),
+            "mean_fit_error": float(e["fit"].mean()),
+            "mean_target_noise": float(e["noise"].mean()),
+            "noise_share": float(e["noise"].mean() / (e["fit"].mean() + e["noise"].mean())),
+            "saturated_fraction": float(e["sat"].mean()),
+            "next_log_std": float(e["next_log_std"].mean()),
+            "mean_q": float(e["q"].mean())}
 
 
 def main(argv=None) -> int:
@@ -88,27 +116,52 @@ def main(argv=None) -> int:
     parser.add_argument("--solver-iterations", type=int, default=None,
                         help="override EnvConfig.solver_iterations")
     parser.add_argument("--top", type=int, default=10, help="largest errors to list")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="PearlConfig overrides, e.g. num_train_tasks=16 grad_steps=50")
+    parser.add_argument("--probe-every", type=int, default=0,
+                        help="also score the buffer every N iterations (0: only at the end)")
+    parser.add_argument("--target-keys", type=int, default=8,
+                        help="next-action draws per transition for the fit / noise split")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
     parser.add_argument("--out", default="benchmarks/results/bellman_errors.json")
     args = parser.parse_args(argv)
-    if args.iterations < 1 or args.top < 0:
-        parser.error("--iterations must be >= 1 and --top >= 0")
+    if args.iterations < 1 or args.top < 0 or args.probe_every < 0 or args.target_keys < 2:
+        parser.error("--iterations must be >= 1, --top and --probe-every >= 0, "
+                     "--target-keys >= 2")
+    try:
+        overrides = parse_overrides(args.set)
+        config = preset(args.preset, iterations=args.iterations, **overrides)
+    except ValueError as err:
+        parser.error(str(err))
     env_config = EnvConfig()
     if args.solver_iterations is not None:
         env_config = dataclasses.replace(env_config, solver_iterations=args.solver_iterations)
-    config = preset(args.preset, iterations=args.iterations)
     env = PegInHoleEnv(env_config)
     tasks = config.training_tasks(env_config)
     trainer = make_trainer(env, config, tasks)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed))
     iteration = jax.jit(trainer.iteration)
-    trace = []
+    header = run_header("bellman_errors", "benchmarks.bellman_errors", argv, args.commit)
+    trace, timeline = [], []
     for i in range(args.iterations):
         state, metrics = iteration(state)
         trace.append(float(metrics["critic_loss"]))
         if (i + 1) % 10 == 0 or i + 1 == args.iterations:
             print(f"iter {i + 1}/{args.iterations}: critic {trace[-1]:.3f}", flush=True)
-    e = transition_errors(trainer, state, jnp.asarray(tasks))
+        if args.probe_every and (i + 1) % args.probe_every == 0 and i + 1 < args.iterations:
+            row = {"iteration": i + 1, "critic_loss": trace[-1], **summary(
+                transition_errors(trainer, state, jnp.asarray(tasks), args.target_keys),
+                float(jnp.exp(state.log_alpha)))}
+            timeline.append(row)
+            write_result(args.out, {**header, "complete": False, "iterations_done": i + 1,
+                                    "pearl_config": dataclasses.asdict(config),
+                                    "critic_loss_trace": trace, "timeline": timeline})
+            print(f"  probe @ {i + 1}: fit {row['mean_fit_error']:.3f} noise "
+                  f"{row['mean_target_noise']:.3f} saturated {row['saturated_fraction']:.2f} "
+                  f"log-std {row['next_log_std']:.2f}", flush=True)
+    e = transition_errors(trainer, state, jnp.asarray(tasks), args.target_keys)
+    timeline.append({"iteration": args.iterations, "critic_loss": trace[-1],
+                     **summary(e, float(jnp.exp(state.log_alpha)))})
     table = buckets(e, np.asarray(tasks), env_config.max_step_mm)
     n = e["error"].shape[1]
     top = []
@@ -123,13 +176,14 @@ def main(argv=None) -> int:
         print(f"{name:36s} {row['fraction']:6.1%} of transitions, "
               f"{row['share_of_error']:6.1%} of the error")
     result = {
-        **run_header("bellman_errors", "benchmarks.bellman_errors", argv, args.commit),
+        **header, "complete": True,
         "preset": args.preset, "iterations": args.iterations,
         "solver_iterations": env_config.solver_iterations,
         "pearl_config": dataclasses.asdict(config),
         "transitions": int(e["error"].size),
         "mean_error": float(e["error"].mean()), "max_error": float(e["error"].max()),
         "critic_loss_trace": trace, "buckets": table, "largest": top,
+        "target_keys": args.target_keys, "timeline": timeline,
     }
     write_result(args.out, result)
     return 0
