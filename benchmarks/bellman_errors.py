@@ -50,7 +50,8 @@ def transition_errors(trainer, state, tasks, target_keys: int = 8) -> dict[str, 
     mean, var = networks.encoder.apply(
         state.params["encoder"],
         context_features(config.variant, ctx, scales["obs"], scales["signal"]))
-    z = product_of_gaussians(mean, var).mean
+    posterior = product_of_gaussians(mean, var)
+    z = posterior.mean
     n = int(state.rl_buffer.size)
     data = jax.tree.map(lambda x: x[:, :n], state.rl_buffer.data)
     obs, next_obs = data.obs * scales["obs"], data.next_obs * scales["obs"]
@@ -71,6 +72,7 @@ def transition_errors(trainer, state, tasks, target_keys: int = 8) -> dict[str, 
             "sat": np.asarray(jnp.mean(jnp.abs(jnp.tanh(next_mean)) > 0.99, axis=-1)),
             "next_log_std": np.asarray(jnp.mean(next_log_std, axis=-1)),
             "q": np.asarray(jnp.mean(q, -1)), "target": np.asarray(target),
+            "z_mean": np.asarray(posterior.mean), "z_var": np.asarray(posterior.variance),
             "obs": np.asarray(data.obs), "next_obs": np.asarray(data.next_obs),
             "done": np.asarray(data.done)}
 
@@ -172,6 +174,16 @@ def main(argv=None) -> int:
                     "next_obs_mm": (e["next_obs"][t, j] / MM).tolist(),
                     "done": float(e["done"][t, j]), "q": float(e["q"][t, j]),
                     "target": float(e["target"][t, j])})
+    per_task = [{"hole_mm": (tasks[t, :2] / MM).tolist(),
+                 "mean_error": float(e["error"][t].mean()),
+                 "share_of_error": float(e["error"][t].sum() / e["error"].sum()),
+                 "success_fraction": float(e["done"][t].mean()),
+                 "z_mean": e["z_mean"][t].tolist(), "z_var": e["z_var"][t].tolist()}
+                for t in range(tasks.shape[0])]
+    for t, row in enumerate(per_task):
+        print(f"task {t:2d} hole {np.round(row['hole_mm'], 2)}: {row['share_of_error']:6.1%} "
+              f"of the error, z {np.round(row['z_mean'], 2)} ± "
+              f"{np.round(np.sqrt(row['z_var']), 3)}")
     for name, row in table.items():
         print(f"{name:36s} {row['fraction']:6.1%} of transitions, "
               f"{row['share_of_error']:6.1%} of the error")
@@ -182,7 +194,7 @@ def main(argv=None) -> int:
         "pearl_config": dataclasses.asdict(config),
         "transitions": int(e["error"].size),
         "mean_error": float(e["error"].mean()), "max_error": float(e["error"].max()),
-        "critic_loss_trace": trace, "buckets": table, "largest": top,
+        "critic_loss_trace": trace, "buckets": table, "per_task": per_task, "largest": top,
         "target_keys": args.target_keys, "timeline": timeline,
     }
     write_result(args.out, result)
