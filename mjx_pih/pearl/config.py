@@ -85,7 +85,10 @@ class PearlConfig:
     collapsed late);
     seed 2: 59 → 64 % at iteration 100, 47.5 → 64 % at the end.
     Clipping does not stop the late growth of the critic loss and gradient norm (seed 2:
-    critic loss 0.06 → 0.7 clipped, → 1.6 unclipped), which is still open."""
+    critic loss 0.06 → 0.7 clipped, → 1.6 unclipped), which is still open: it is the
+    critic's fit error on transitions that drop the peg into the hole, in tasks whose z
+    does not place the hole (``benchmarks/bellman_errors.py``; benchmarks/README.md,
+    "Where the late critic error sits")."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
