@@ -10,6 +10,14 @@ points at the physics, not the learner. This found the 4-iteration solver's ejec
 (``EnvConfig.solver_iterations``).
 
   python -m benchmarks.bellman_errors --iterations 40 --out benchmarks/results/bellman.json
+
+With ``--probe-every N`` it also scores the buffer every N iterations, and it splits the error
+into the critic's fit error and the sampled target's own noise. Each task's posterior is
+listed too. That is how the late critic-loss growth was traced to drop-in transitions, in
+tasks whose z does not place the hole (benchmarks/README.md):
+
+  python -m benchmarks.bellman_errors --iterations 160 --probe-every 20 \
+      --set num_train_tasks=16 envs_per_task=1 grad_steps=50 motion_source=camera seed=2
 """
 
 from __future__ import annotations
