@@ -153,25 +153,29 @@ def main(argv=None) -> int:
     iteration = jax.jit(trainer.iteration)
     header = run_header("bellman_errors", "benchmarks.bellman_errors", argv, args.commit)
     trace, timeline = [], []
+
+    def probe(state, done: int) -> dict:
+        """Score the buffer now; its summary goes on the timeline."""
+        e = transition_errors(trainer, state, jnp.asarray(tasks), args.target_keys)
+        timeline.append({"iteration": done, "critic_loss": trace[-1],
+                         **summary(e, float(jnp.exp(state.log_alpha)))})
+        return e
+
     for i in range(args.iterations):
         state, metrics = iteration(state)
         trace.append(float(metrics["critic_loss"]))
         if (i + 1) % 10 == 0 or i + 1 == args.iterations:
             print(f"iter {i + 1}/{args.iterations}: critic {trace[-1]:.3f}", flush=True)
         if args.probe_every and (i + 1) % args.probe_every == 0 and i + 1 < args.iterations:
-            row = {"iteration": i + 1, "critic_loss": trace[-1], **summary(
-                transition_errors(trainer, state, jnp.asarray(tasks), args.target_keys),
-                float(jnp.exp(state.log_alpha)))}
-            timeline.append(row)
+            probe(state, i + 1)
+            row = timeline[-1]
             write_result(args.out, {**header, "complete": False, "iterations_done": i + 1,
                                     "pearl_config": dataclasses.asdict(config),
                                     "critic_loss_trace": trace, "timeline": timeline})
             print(f"  probe @ {i + 1}: fit {row['mean_fit_error']:.3f} noise "
                   f"{row['mean_target_noise']:.3f} saturated {row['saturated_fraction']:.2f} "
                   f"log-std {row['next_log_std']:.2f}", flush=True)
-    e = transition_errors(trainer, state, jnp.asarray(tasks), args.target_keys)
-    timeline.append({"iteration": args.iterations, "critic_loss": trace[-1],
-                     **summary(e, float(jnp.exp(state.log_alpha)))})
+    e = probe(state, args.iterations)
     table = buckets(e, np.asarray(tasks), env_config.max_step_mm)
     n = e["error"].shape[1]
     top = []
