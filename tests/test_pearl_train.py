@@ -46,6 +46,23 @@ def test_iteration_is_traced_once(env):
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
+@pytest.mark.parametrize("encoder_posterior", [False, True])
+def test_encoder_buffer_holds_prior_or_both_episodes(env, encoder_posterior):
+    """The encoder buffer holds this iteration's prior episodes, and with encoder_posterior
+    the posterior episodes after them: the same transitions the RL buffer received."""
+    config = dataclasses.replace(TINY, grad_steps=1, encoder_posterior=encoder_posterior)
+    trainer = make_trainer(env, config, env.tasks(config.num_train_tasks))
+    state = trainer.init(jax.random.PRNGKey(0))
+    state, _ = jax.jit(trainer.iteration)(state)
+    n_prior = config.envs_per_task * env.config.episode_length
+    n = 2 * n_prior if encoder_posterior else n_prior
+    enc, rl = state.encoder_buffer, state.rl_buffer
+    assert int(enc.size) == n and jax.tree.leaves(enc.data)[0].shape[1] == n
+    assert int(rl.size) == 2 * n_prior
+    for e, r in zip(jax.tree.leaves(enc.data), jax.tree.leaves(rl.data)):
+        np.testing.assert_array_equal(np.asarray(e), np.asarray(r[:, :n]))
+
+
 def test_gradient_clipping_bounds_what_adam_sees(env):
     """Adam's step is about ±lr per weight whatever the gradient's size, so check the
     gradients Adam received: with a tiny max_grad_norm each is clipped to the limit, so

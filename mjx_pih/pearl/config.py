@@ -12,7 +12,8 @@ Choices not fixed by the paper or SPEC.md (oyster's defaults where it has one):
   full step is 1; rewards are multiplied by ``reward_scale`` per metre (r ∈ [-2, 0] at 100).
 * Every iteration each training task collects ``prior_episodes`` episodes per env with
   z ~ prior (into the RL and the encoder buffer, which holds only this iteration's prior
-  data, as oyster's) and ``posterior_episodes`` with z ~ posterior (RL buffer only).
+  data, as oyster's) and ``posterior_episodes`` with z ~ posterior (RL buffer only, or
+  both with ``encoder_posterior``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,11 @@ class PearlConfig:
     """Episodes per env per iteration collected with z ~ prior."""
     posterior_episodes: int = 1
     """Episodes per env per iteration collected with z ~ posterior."""
+    encoder_posterior: bool = False
+    """True: the posterior episodes enter the encoder buffer too (oyster's
+    ``num_steps_posterior``), so the context the encoder trains on includes transitions of
+    a policy that already acts on its z — what adaptation feeds it. False (oyster's
+    default): the encoder buffer holds the prior episodes only."""
     grad_steps: int = 100
     """Gradient steps per iteration."""
     meta_batch: int = 16

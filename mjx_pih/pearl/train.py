@@ -97,6 +97,8 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     prior_steps = config.prior_episodes * length
     posterior_steps = config.posterior_episodes * length
     per_iter = config.envs_per_task * (prior_steps + posterior_steps)
+    encoder_steps = config.envs_per_task * (
+        prior_steps + (posterior_steps if config.encoder_posterior else 0))
     if per_iter > config.replay_capacity:
         raise ValueError(f"one iteration adds {per_iter} transitions per task, more than "
                          f"replay_capacity={config.replay_capacity}")
@@ -141,8 +143,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             opt_critic=optimizer.init(critic_params), opt_policy=optimizer.init(params["policy"]),
             opt_alpha=optimizer.init(log_alpha), opt_value=optimizer.init(v_params),
             rl_buffer=buffers.init(example, num_tasks, config.replay_capacity),
-            encoder_buffer=buffers.init(example, num_tasks,
-                                        config.envs_per_task * prior_steps),
+            encoder_buffer=buffers.init(example, num_tasks, encoder_steps),
             key=k_next, env_steps=jnp.zeros((), jnp.int32), grad_steps=jnp.zeros((), jnp.int32))
 
     def sgd_step(state: TrainingState, key):
@@ -212,6 +213,11 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
                 lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
             post_trans, post_success = collect(params, z_task, k_post, posterior_steps)
             rl_buffer = buffers.add(rl_buffer, post_trans)
+            if config.encoder_posterior:
+                encoder_buffer = buffers.TaskBuffers(
+                    shard(jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1),
+                                       prior_trans, post_trans)),
+                    jnp.zeros((), jnp.int32), jnp.full((), encoder_steps, jnp.int32))
             metrics["posterior_success"] = post_success
             env_steps = env_steps + envs * posterior_steps
         state = state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer, key=key,
