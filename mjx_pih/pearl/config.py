@@ -61,7 +61,12 @@ class PearlConfig:
     """True: the posterior episodes enter the encoder buffer too (oyster's
     ``num_steps_posterior``), so the context the encoder trains on includes transitions of
     a policy that already acts on its z — what adaptation feeds it. False (oyster's
-    default): the encoder buffer holds the prior episodes only."""
+    default): the encoder buffer holds the prior episodes only.
+
+    Measured on CPSH (CPU, camera m, 16 tasks × 1 env, 200 iterations × 50 updates, seed 2;
+    benchmarks/results/train_pearl_mp_cpu_200it_g50_camera_seed2_clip10_16tasks{,_encpost}
+    .json): best snapshot 71 / 49 % (train / test) with it, 77.5 / 81 % without; the same
+    late fall of success and rise of the critic loss in both."""
     grad_steps: int = 100
     """Gradient steps per iteration."""
     meta_batch: int = 16
