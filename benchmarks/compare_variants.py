@@ -7,8 +7,14 @@ curves (both modes) on the training, in-distribution test and OOD task sets. SAC
 success against its own env steps. Writes ``compare_<setting>.json``, figures, and prints the
 claims table (SPEC §4) with the measured value beside each claim.
 
+With ``--joint`` all variants train in that one compile as well (``vmap`` over variant and
+seed; the variant is a traced code, ``context.variant_code``): on a GPU one seed leaves the
+device mostly idle (benchmarks/README.md, "The GPU learner run"), so the variants share it.
+
   python -m benchmarks.compare_variants --setting position --preset paper --seeds 3 \
       --out-dir benchmarks/results/compare
+  python -m benchmarks.compare_variants --setting position --preset paper --seeds 3 --joint \
+      --sac-tasks 0 --max-train-s 300 --out-dir benchmarks/results/compare
   python -m benchmarks.compare_variants --merge benchmarks/results/compare/compare_*.json
 """
 
@@ -33,33 +39,51 @@ from mjx_pih.env_config import EnvConfig
 from mjx_pih.evaluation import adaptation_curves, steps_to_reach
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
+from mjx_pih.pearl.context import variant_code
 from mjx_pih.pearl.train import make_trainer
 
 
-def train_variant(env, config, seeds, train_tasks, log, max_train_s=None):
-    """Meta-train all seeds in one compile; stop early once ``max_train_s`` has passed."""
+def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, variants=None):
+    """Meta-train all seeds in one compile; stop early once ``max_train_s`` has passed.
+
+    With ``variants``, every variant's seeds train in that one compile too: the runs are
+    vmapped over (variant code, seed), each variant with the seed keys of its own run, so
+    the results equal separate runs (tests/test_pearl_train.py). The state's leading axis
+    is then variant-major: ``variants[k]``'s seeds are ``k · seeds … (k + 1) · seeds − 1``.
+    """
     trainer = make_trainer(env, config, train_tasks)
-    state = jax.jit(jax.vmap(trainer.init))(
-        jax.random.split(jax.random.PRNGKey(config.seed), seeds))
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), seeds)
+    names = [config.variant] if variants is None else list(variants)
+    codes = jnp.repeat(jnp.asarray([variant_code(v) for v in names]), seeds)
+    state = jax.jit(jax.vmap(trainer.init))(jnp.tile(keys, (len(names), 1)))
     step = jax.jit(jax.vmap(trainer.iteration))
+    label = "+".join(names)
     t0 = time.perf_counter()
     done = 0
     for i in range(config.iterations):
-        state, metrics = step(state)
+        state, metrics = step(state, codes)
         done = i + 1
         if max_train_s is not None:
             jax.block_until_ready(metrics)  # dispatch is asynchronous: time the finished work
             if time.perf_counter() - t0 > max_train_s:
-                log(f"  {config.variant} stopped after iteration {done}: --max-train-s "
+                log(f"  {label} stopped after iteration {done}: --max-train-s "
                     f"{max_train_s:.0f} s reached")
                 break
         if done % max(1, config.iterations // 5) == 0:
-            log(f"  {config.variant} iter {done}/{config.iterations} critic "
-                f"{float(np.mean(metrics['critic_loss'])):.3f} posterior-success "
-                f"{float(np.mean(metrics.get('posterior_success', np.nan))):.2f} "
-                f"({time.perf_counter() - t0:.0f} s)")
+            per = {k: np.asarray(v).reshape(len(names), seeds).mean(1)
+                   for k, v in metrics.items() if k in ("critic_loss", "posterior_success")}
+            for j, name in enumerate(names):
+                log(f"  {name} iter {done}/{config.iterations} critic "
+                    f"{per['critic_loss'][j]:.3f} posterior-success "
+                    f"{per.get('posterior_success', [np.nan] * len(names))[j]:.2f} "
+                    f"({time.perf_counter() - t0:.0f} s)")
     jax.block_until_ready(state)
     return trainer, state, time.perf_counter() - t0, done
+
+
+def variant_runs(state, k: int, seeds: int):
+    """``variants[k]``'s seeds of a joint state (``train_variant(..., variants=...)``)."""
+    return jax.tree.map(lambda x: x[k * seeds:(k + 1) * seeds], state)
 
 
 def sac_curve(env, base, task, iterations, trials, key):
@@ -162,6 +186,9 @@ def main(argv=None) -> int:
     parser.add_argument("--sac-iterations", type=int, default=30)
     parser.add_argument("--max-train-s", type=float, default=None,
                         help="stop each variant's training after this many seconds")
+    parser.add_argument("--joint", action="store_true",
+                        help="train all --variants in one compiled run (vmap over variant "
+                             "and seed), not one after another; same results, one wall clock")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. kl_weight=0.01")
     parser.add_argument("--tag", default="", help="suffix of the output files (split runs)")
@@ -224,11 +251,7 @@ def main(argv=None) -> int:
                  "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, base.seed)}
     setting = {"adapt_steps": args.adapt_steps, "trials": args.trials, "seeds": args.seeds,
                "pearl_config": dataclasses.asdict(base), "curves": {}, "timing_s": {}}
-    for variant in args.variants:
-        config = dataclasses.replace(base, variant=variant)
-        log(f"{args.setting}: training {variant} × {args.seeds} seeds")
-        trainer, state, train_s, done = train_variant(env, config, args.seeds, train_tasks,
-                                                      log, args.max_train_s)
+    def evaluate(variant, trainer, state, train_s, done):
         t0 = time.perf_counter()
         setting["curves"][variant] = adaptation_curves(
             trainer, state.params, task_sets, args.adapt_steps, args.trials,
@@ -236,6 +259,24 @@ def main(argv=None) -> int:
         setting["timing_s"][variant] = {"train": train_s, "eval": time.perf_counter() - t0,
                                         "iterations_done": done,
                                         "env_steps_per_seed": int(state.env_steps[0])}
+
+    if args.joint and args.variants:
+        log(f"{args.setting}: training {' + '.join(args.variants)} × {args.seeds} seeds "
+            "in one run")
+        _, state, train_s, done = train_variant(env, base, args.seeds, train_tasks, log,
+                                                args.max_train_s, variants=args.variants)
+        setting["joint_variants"] = list(args.variants)  # one training wall clock for all
+        for k, variant in enumerate(args.variants):
+            config = dataclasses.replace(base, variant=variant)
+            evaluate(variant, make_trainer(env, config, train_tasks),
+                     variant_runs(state, k, args.seeds), train_s, done)
+    else:
+        for variant in args.variants:
+            config = dataclasses.replace(base, variant=variant)
+            log(f"{args.setting}: training {variant} × {args.seeds} seeds")
+            trainer, state, train_s, done = train_variant(env, config, args.seeds,
+                                                          train_tasks, log, args.max_train_s)
+            evaluate(variant, trainer, state, train_s, done)
     if args.sac_tasks and args.setting == "position":
         sac_base = {k: v for k, v in dataclasses.asdict(base).items()
                     if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",

@@ -5,13 +5,14 @@
 #
 # Stages:
 #   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
-#                per-seed exports. 60 iterations take ≈ 520 s on an H100 (49 s compile,
-#                ≈ 330 s training, the rest evaluation): pass MAX_TRAIN_S 330.
+#                per-seed exports. 60 iterations took 436 s on an H100 (52 s compile,
+#                319 s training, the rest evaluation): pass MAX_TRAIN_S 330.
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
 #                VARIANT=SAC (SAC from scratch, reward m, on test tasks).
-#   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP.
+#                VARIANT=joint: OP, MP and MR (× SEEDS, default 3) in one compiled run.
+#   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP|joint (joint: OP and MP).
 #   camera       the MP agent trained with camera m (× 3 seeds), exported for deployment.
 #
 # Each process gets a time limit so the stage ends inside one command. Everything is written
@@ -51,15 +52,24 @@ peer)
     ;;
 position | orientation)
     # One variant per command: at the paper preset one variant's 3 seeds alone fill it
-    # (MP in the learner stage: ≈ 520 s for 60 iterations on an H100).
-    variant=${VARIANT:?VARIANT=OP, MP or MR (orientation: OP or MP), or SAC (position)}
-    if [ "$variant" = SAC ]; then
+    # (MP in the learner stage: 436 s for 60 iterations on an H100).
+    variant=${VARIANT:?VARIANT=OP, MP or MR (orientation: OP or MP), SAC (position), or joint}
+    if [ "$variant" = joint ]; then
+        # All variants × seeds in one compiled run (compare_variants --joint): one seed leaves
+        # the GPU mostly idle, so the variants may fit one command together.
+        variants="OP MP MR"
+        [ "$stage" = orientation ] && variants="OP MP"
+        # shellcheck disable=SC2086  # the variants are separate arguments
+        run cmp_joint benchmarks.compare_variants --setting "$stage" --variants $variants \
+            --joint --preset "$preset" --seeds "${SEEDS:-3}" --max-train-s "$max_train_s" \
+            --sac-tasks 0 --tag _joint --out-dir "$work"
+    elif [ "$variant" = SAC ]; then
         run cmp_sac benchmarks.compare_variants --setting "$stage" --variants --preset "$preset" \
-            --sac-tasks 4 --max-train-s "$max_train_s" --tag _sac --out-dir "$work/compare"
+            --sac-tasks 4 --max-train-s "$max_train_s" --tag _sac --out-dir "$work"
     else
         run "cmp_$variant" benchmarks.compare_variants --setting "$stage" --variants "$variant" \
             --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
-            --tag "_$variant" --out-dir "$work/compare"
+            --tag "_$variant" --out-dir "$work"
     fi
     ;;
 camera)
@@ -73,4 +83,8 @@ camera)
     exit 2
     ;;
 esac
+# The device tool leaves out folders nested this deep (export_*/seed<i>/): one tar each.
+for d in "$work"/export_*/; do
+    [ -d "$d" ] && tar -C "$work" -cf "${d%/}.tar" "$(basename "$d")" && echo "packed ${d%/}.tar"
+done
 echo "results in $work"

@@ -63,6 +63,31 @@ def test_encoder_buffer_holds_prior_or_both_episodes(env, encoder_posterior):
         np.testing.assert_array_equal(np.asarray(e), np.asarray(r[:, :n]))
 
 
+def test_joint_variants_equal_separate_runs(env):
+    """One vmapped iteration over variant codes trains OP, MP and MR exactly as three runs
+    with the variant fixed in the config (same keys, same start)."""
+    from mjx_pih.pearl.context import VARIANTS, variant_code
+
+    config = dataclasses.replace(TINY, grad_steps=3)
+    tasks = env.tasks(config.num_train_tasks)
+    joint = make_trainer(env, config, tasks)
+    keys = jax.random.split(jax.random.PRNGKey(3), len(VARIANTS))
+    states = jax.vmap(joint.init)(keys)
+    codes = jnp.asarray([variant_code(v) for v in VARIANTS])
+    joint_states, joint_metrics = jax.jit(jax.vmap(joint.iteration))(states, codes)
+    losses = []
+    for i, variant in enumerate(VARIANTS):
+        trainer = make_trainer(env, dataclasses.replace(config, variant=variant), tasks)
+        state, metrics = jax.jit(trainer.iteration)(trainer.init(keys[i]))
+        mine = jax.tree.map(lambda x, i=i: x[i], joint_states.params)
+        for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(mine)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(float(metrics["critic_loss"]),
+                                   float(joint_metrics["critic_loss"][i]), rtol=1e-5)
+        losses.append(float(metrics["critic_loss"]))
+    assert losses[1] != losses[2]  # MR's reward is m: its critic sees other targets than MP's
+
+
 def test_gradient_clipping_bounds_what_adam_sees(env):
     """Adam's step is about ±lr per weight whatever the gradient's size, so check the
     gradients Adam received: with a tiny max_grad_norm each is clipped to the limit, so

@@ -32,18 +32,30 @@ def check_variant(variant: str) -> str:
     return variant
 
 
-def context_signal(variant: str, t: Transition) -> jax.Array:
-    """The scalar that completes the context: r for OP, m for MP and MR."""
-    return t.reward if check_variant(variant) == "OP" else t.motion
+def variant_code(variant: str) -> int:
+    """The variant's index in ``VARIANTS``: a traced stand-in for its name, so that one
+    compiled iteration can train OP, MP and MR side by side (``jax.vmap`` over codes)."""
+    return VARIANTS.index(check_variant(variant))
 
 
-def reward_signal(variant: str, t: Transition) -> jax.Array:
-    """The reward the SAC critic learns from: m for MR, r for OP and MP."""
-    return t.motion if check_variant(variant) == "MR" else t.reward
+def context_signal(variant: str | jax.Array, t: Transition) -> jax.Array:
+    """The scalar that completes the context: r for OP, m for MP and MR.
+
+    ``variant`` is a name, or a code (``variant_code``) that may be traced."""
+    if isinstance(variant, str):
+        return t.reward if check_variant(variant) == "OP" else t.motion
+    return jnp.where(variant == variant_code("OP"), t.reward, t.motion)
+
+
+def reward_signal(variant: str | jax.Array, t: Transition) -> jax.Array:
+    """The reward the SAC critic learns from: m for MR, r for OP and MP (name or code)."""
+    if isinstance(variant, str):
+        return t.motion if check_variant(variant) == "MR" else t.reward
+    return jnp.where(variant == variant_code("MR"), t.motion, t.reward)
 
 
 def context_features(
-    variant: str, t: Transition, obs_scale: float, signal_scale: float
+    variant: str | jax.Array, t: Transition, obs_scale: float, signal_scale: float
 ) -> jax.Array:
     """c = (o, a, o′, r|m), scaled to O(1); shape (..., 2·obs + act + 1)."""
     signal = context_signal(variant, t) * signal_scale

@@ -42,7 +42,7 @@ class TrainingState(NamedTuple):
 
 class Trainer(NamedTuple):
     init: Any  # key -> TrainingState
-    iteration: Any  # TrainingState -> (TrainingState, metrics)
+    iteration: Any  # (TrainingState, variant code or None) -> (TrainingState, metrics)
     networks: Any
     scales: dict[str, float]
     config: PearlConfig
@@ -103,8 +103,8 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         raise ValueError(f"one iteration adds {per_iter} transitions per task, more than "
                          f"replay_capacity={config.replay_capacity}")
 
-    def features(t: Transition) -> jax.Array:
-        return context_features(config.variant, t, scales["obs"], scales["signal"])
+    def features(t: Transition, variant) -> jax.Array:
+        return context_features(variant, t, scales["obs"], scales["signal"])
 
     def collect(params, z, key, steps):
         """``steps`` env steps of every env with its own z (envs, latent)."""
@@ -125,9 +125,9 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
         return shard(trans), jnp.mean(solved)
 
-    def task_posterior(params, encoder_buffer, key):
+    def task_posterior(params, encoder_buffer, key, variant):
         ctx = buffers.sample(encoder_buffer, key, jnp.arange(num_tasks), config.context_batch)
-        return posterior_fn(params["encoder"], features(ctx))
+        return posterior_fn(params["encoder"], features(ctx, variant))
 
     def init(key: jax.Array) -> TrainingState:
         k_net, k_next = jax.random.split(key)
@@ -146,14 +146,14 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             encoder_buffer=buffers.init(example, num_tasks, encoder_steps),
             key=k_next, env_steps=jnp.zeros((), jnp.int32), grad_steps=jnp.zeros((), jnp.int32))
 
-    def sgd_step(state: TrainingState, key):
+    def sgd_step(state: TrainingState, key, variant):
         k_tasks, k_ctx, k_rl, k_critic, k_actor, k_value = jax.random.split(key, 6)
         task_ids = jax.random.choice(k_tasks, num_tasks, (config.meta_batch,), replace=False)
         ctx = features(buffers.sample(state.encoder_buffer, k_ctx, task_ids,
-                                      config.context_batch))
+                                      config.context_batch), variant)
         raw = buffers.sample(state.rl_buffer, k_rl, task_ids, config.batch_size)
         batch = raw._replace(obs=raw.obs * scales["obs"], next_obs=raw.next_obs * scales["obs"],
-                             reward=reward_signal(config.variant, raw) * scales["reward"])
+                             reward=reward_signal(variant, raw) * scales["reward"])
         params = state.params
         critic_params = {"encoder": params["encoder"], "q": params["q"]}
         target = state.target_v if value_form else state.target_q
@@ -193,7 +193,12 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         metrics["critic_grad_norm"] = optax.global_norm(c_grad)  # before any clipping
         return new, metrics
 
-    def iteration(state: TrainingState):
+    def iteration(state: TrainingState, variant=None):
+        """One collection + ``grad_steps`` updates. ``variant``: None for ``config.variant``,
+        or a code (``context.variant_code``, may be traced) that picks what enters the
+        context and the reward, so ``jax.vmap(iteration)(states, codes)`` trains OP, MP and
+        MR in one compile."""
+        variant = config.variant if variant is None else variant
         key, k_prior_z, k_prior, k_ctx, k_post_z, k_post, k_sgd = jax.random.split(state.key, 7)
         params = state.params
         z_prior = jax.random.normal(k_prior_z, (envs, config.latent_size))
@@ -208,7 +213,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         metrics = {"prior_success": prior_success}
         env_steps = state.env_steps + envs * prior_steps
         if posterior_steps:
-            post = task_posterior(params, encoder_buffer, k_ctx)
+            post = task_posterior(params, encoder_buffer, k_ctx, variant)
             z_task = sample(k_post_z, jax.tree.map(
                 lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
             post_trans, post_success = collect(params, z_task, k_post, posterior_steps)
@@ -222,7 +227,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             env_steps = env_steps + envs * posterior_steps
         state = state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer, key=key,
                                env_steps=env_steps)
-        state, sgd_metrics = jax.lax.scan(sgd_step, state,
+        state, sgd_metrics = jax.lax.scan(lambda s, k: sgd_step(s, k, variant), state,
                                           jax.random.split(k_sgd, config.grad_steps))
         metrics.update(jax.tree.map(jnp.mean, sgd_metrics))
         return state, metrics
