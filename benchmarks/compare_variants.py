@@ -215,7 +215,8 @@ def main(argv=None) -> int:
                     into["sac"] = setting["sac"]
         merged = {**parts[0], "settings": settings, "merged_from": files,
                   "wall_clock_s_parts": [p.get("wall_clock_s") for p in parts],
-                  "devices": sorted({p.get("device") for p in parts})}
+                  "devices": sorted({p.get("device") for p in parts}),
+                  "complete": all(p.get("complete", True) for p in parts)}
         merged["claims"] = claims(merged)
         print_claims(merged["claims"])
         write_result(os.path.join(args.out_dir, "compare_merged.json"), merged)
@@ -251,6 +252,19 @@ def main(argv=None) -> int:
                  "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, base.seed)}
     setting = {"adapt_steps": args.adapt_steps, "trials": args.trials, "seeds": args.seeds,
                "pearl_config": dataclasses.asdict(base), "curves": {}, "timing_s": {}}
+    out_json = os.path.join(args.out_dir, f"compare_{args.setting}{args.tag}.json")
+
+    def record(complete: bool) -> dict:
+        """The result so far; written after each variant, so a run cut off keeps those."""
+        result = {**run_header("compare_variants", "benchmarks.compare_variants", argv,
+                               args.commit),
+                  "complete": complete, "settings": {args.setting: setting},
+                  "wall_clock_s": time.perf_counter() - t_start}
+        result["claims"] = claims(result)
+        if not complete:
+            write_result(out_json, result)
+        return result
+
     def evaluate(variant, trainer, state, train_s, done):
         t0 = time.perf_counter()
         setting["curves"][variant] = adaptation_curves(
@@ -259,6 +273,7 @@ def main(argv=None) -> int:
         setting["timing_s"][variant] = {"train": train_s, "eval": time.perf_counter() - t0,
                                         "iterations_done": done,
                                         "env_steps_per_seed": int(state.env_steps[0])}
+        record(complete=False)
 
     if args.joint and args.variants:
         log(f"{args.setting}: training {' + '.join(args.variants)} × {args.seeds} seeds "
@@ -285,11 +300,7 @@ def main(argv=None) -> int:
         runs = [sac_curve(env, sac_base, task, args.sac_iterations, 4, jax.random.PRNGKey(i))
                 for i, task in enumerate(task_sets["test"][: args.sac_tasks])]
         setting["sac"] = {"env_steps": [r[0] for r in runs], "success": [r[1] for r in runs]}
-    result = {**run_header("compare_variants", "benchmarks.compare_variants", argv,
-                           args.commit),
-              "settings": {args.setting: setting},
-              "wall_clock_s": time.perf_counter() - t_start}
-    result["claims"] = claims(result)
+    result = record(complete=True)
     print_claims(result["claims"])
     os.makedirs(args.out_dir, exist_ok=True)
     from eval import plots
@@ -300,7 +311,7 @@ def main(argv=None) -> int:
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
                              os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)
-    write_result(os.path.join(args.out_dir, f"compare_{args.setting}{args.tag}.json"), result)
+    write_result(out_json, result)
     log(f"wall clock {result['wall_clock_s']:.0f} s on {result['device']}")
     return 0
 

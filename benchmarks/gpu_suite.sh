@@ -59,6 +59,9 @@ position | orientation)
         # the GPU mostly idle, so the variants may fit one command together.
         variants="OP MP MR"
         [ "$stage" = orientation ] && variants="OP MP"
+        # compile, then ≈ 100 s of evaluation per variant (a guess: not yet timed on a GPU);
+        # each variant's curves are written as soon as they are done.
+        budget=$((max_train_s + 100 + 100 * $(wc -w <<<"$variants")))
         # shellcheck disable=SC2086  # the variants are separate arguments
         run cmp_joint benchmarks.compare_variants --setting "$stage" --variants $variants \
             --joint --preset "$preset" --seeds "${SEEDS:-3}" --max-train-s "$max_train_s" \
