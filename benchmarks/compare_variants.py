@@ -255,14 +255,13 @@ def main(argv=None) -> int:
     out_json = os.path.join(args.out_dir, f"compare_{args.setting}{args.tag}.json")
 
     def record(complete: bool) -> dict:
-        """The result so far; written after each variant, so a run cut off keeps those."""
+        """Write the result so far: after each variant, so a run cut off keeps those."""
         result = {**run_header("compare_variants", "benchmarks.compare_variants", argv,
                                args.commit),
                   "complete": complete, "settings": {args.setting: setting},
                   "wall_clock_s": time.perf_counter() - t_start}
         result["claims"] = claims(result)
-        if not complete:
-            write_result(out_json, result)
+        write_result(out_json, result)
         return result
 
     def evaluate(variant, trainer, state, train_s, done):
@@ -311,7 +310,6 @@ def main(argv=None) -> int:
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
                              os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)
-    write_result(out_json, result)
     log(f"wall clock {result['wall_clock_s']:.0f} s on {result['device']}")
     return 0
 

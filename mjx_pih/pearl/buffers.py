@@ -26,6 +26,12 @@ def init(example: Any, num_tasks: int, capacity: int) -> TaskBuffers:
     return TaskBuffers(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
+def filled(data: Any) -> TaskBuffers:
+    """Buffers holding exactly ``data`` (leaves (tasks, n, ...)): full, next write at 0."""
+    n = jax.tree.leaves(data)[0].shape[1]
+    return TaskBuffers(data, jnp.zeros((), jnp.int32), jnp.full((), n, jnp.int32))
+
+
 def capacity(buffers: TaskBuffers) -> int:
     return jax.tree.leaves(buffers.data)[0].shape[1]
 

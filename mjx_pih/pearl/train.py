@@ -207,9 +207,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         prior_trans, prior_success = collect(params, z_prior, k_prior, prior_steps)
         rl_buffer = buffers.add(state.rl_buffer, prior_trans)
         rl_buffer = rl_buffer._replace(data=shard(rl_buffer.data))
-        n_enc = config.envs_per_task * prior_steps
-        encoder_buffer = buffers.TaskBuffers(prior_trans, jnp.zeros((), jnp.int32),
-                                             jnp.full((), n_enc, jnp.int32))
+        encoder_buffer = buffers.filled(prior_trans)
         metrics = {"prior_success": prior_success}
         env_steps = state.env_steps + envs * prior_steps
         if posterior_steps:
@@ -219,10 +217,8 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             post_trans, post_success = collect(params, z_task, k_post, posterior_steps)
             rl_buffer = buffers.add(rl_buffer, post_trans)
             if config.encoder_posterior:
-                encoder_buffer = buffers.TaskBuffers(
-                    shard(jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1),
-                                       prior_trans, post_trans)),
-                    jnp.zeros((), jnp.int32), jnp.full((), encoder_steps, jnp.int32))
+                encoder_buffer = buffers.filled(shard(jax.tree.map(
+                    lambda a, b: jnp.concatenate([a, b], axis=1), prior_trans, post_trans)))
             metrics["posterior_success"] = post_success
             env_steps = env_steps + envs * posterior_steps
         state = state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer, key=key,
