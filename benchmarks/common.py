@@ -10,6 +10,11 @@ import sys
 import jax
 
 
+def command_line(module: str, argv) -> str:
+    """The command that ran ``module`` with ``argv`` (None: this process's arguments)."""
+    return " ".join([f"python -m {module}", *(sys.argv[1:] if argv is None else argv)])
+
+
 def run_header(benchmark: str, module: str, argv, commit: str) -> dict:
     """Device, versions, commit and command of a benchmark run."""
     device = jax.devices()[0]
@@ -22,7 +27,7 @@ def run_header(benchmark: str, module: str, argv, commit: str) -> dict:
         "mujoco": _version("mujoco"),
         "mujoco_mjx": _version("mujoco-mjx"),
         "commit": commit,
-        "command": " ".join([f"python -m {module}", *(sys.argv[1:] if argv is None else argv)]),
+        "command": command_line(module, argv),
     }
 
 

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import command_line, write_result
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import pearl_config_from_dict
 
@@ -103,9 +103,9 @@ def main(argv=None) -> int:
             print(f"{os.path.basename(path)} seed {i}: {100 * seed['success_rate']:.1f} %, "
                   f"by 1 mm ring {ring_text} %, {len(seed['below'])} holes under "
                   f"{100 * args.below:.0f} %")
-    write_result(args.out, {"benchmark": "task_success_map", "command": " ".join(
-        ["python -m benchmarks.task_success_map", *(argv if argv is not None else sys.argv[1:])]),
-        "results": rows})
+    write_result(args.out, {"benchmark": "task_success_map",
+                            "command": command_line("benchmarks.task_success_map", argv),
+                            "results": rows})
     if args.plot:
         plot(rows, args.plot, EnvConfig().train_offset_mm)
     return 0

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import command_line, write_result
 
 
 def z_placement(per_task: list[dict], closest: int = 4) -> dict:
@@ -61,9 +61,9 @@ def main(argv=None) -> int:
         print(f"{os.path.basename(path)}: {row['rms_residual_mm']:.2f} mm RMS, closest z pair "
               f"{row['closest_z_pairs'][0]['z_distance']:.2f} apart for holes "
               f"{row['closest_z_pairs'][0]['hole_distance_mm']:.2f} mm apart")
-    write_result(args.out, {"benchmark": "z_placement", "command": " ".join(
-        ["python -m benchmarks.z_placement", *(argv if argv is not None else sys.argv[1:])]),
-        "results": rows})
+    write_result(args.out, {"benchmark": "z_placement",
+                            "command": command_line("benchmarks.z_placement", argv),
+                            "results": rows})
     return 0
 
 
