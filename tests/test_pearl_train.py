@@ -108,6 +108,31 @@ def test_gradient_clipping_bounds_what_adam_sees(env):
         PearlConfig(max_grad_norm=-1.0)
 
 
+@pytest.mark.parametrize("sac_form", ["target_q", "v_network"])
+def test_flat_optimizer_and_unroll_make_the_same_updates(env, sac_form):
+    """flat_optimizer (one Adam over a flattened vector) and update_unroll change how the
+    update runs, not what it computes: same params as the plain update; and the flat
+    optimizer state is one vector per network group."""
+    base = dataclasses.replace(TINY, sac_form=sac_form, max_grad_norm=1.0)
+    tasks = env.tasks(base.num_train_tasks)
+    results = {}
+    for name, fields in {"plain": {}, "flat": {"flat_optimizer": True},
+                         "flat_unroll": {"flat_optimizer": True, "update_unroll": 2}}.items():
+        trainer = make_trainer(env, dataclasses.replace(base, **fields), tasks)
+        state, _ = jax.jit(trainer.iteration)(trainer.init(jax.random.PRNGKey(0)))
+        results[name] = state
+    for name in ("flat", "flat_unroll"):
+        for a, b in zip(jax.tree.leaves(results["plain"].params),
+                        jax.tree.leaves(results[name].params)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+    flat_mu = results["flat"].opt_critic[1][0].mu  # (clip, (Adam, …)) over one vector
+    assert flat_mu.ndim == 1  # encoder and twin Q: one vector
+    assert flat_mu.size == sum(x.size for x in jax.tree.leaves(
+        {"e": results["flat"].params["encoder"], "q": results["flat"].params["q"]}))
+    with pytest.raises(ValueError, match="update_unroll"):
+        PearlConfig(update_unroll=0)
+
+
 def test_seeds_as_a_batch(env):
     trainer = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
     states = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), 2))

@@ -100,6 +100,15 @@ class PearlConfig:
     critic's fit error on transitions that drop the peg into the hole, in tasks whose z
     does not place the hole (``benchmarks/bellman_errors.py``; benchmarks/README.md,
     "Where the late critic error sits")."""
+    flat_optimizer: bool = False
+    """True: each Adam (critic with encoder, policy, α, V) runs over its parameters
+    flattened into one vector (``optax.flatten``): the same update, in a few kernels
+    instead of a few per layer. A GPU update is latency-bound (benchmarks/README.md, "The
+    GPU learner run"), so the kernel count is its cost; ``benchmarks/update_latency.py``
+    measures it. Checkpoints saved with one setting resume only with the same."""
+    update_unroll: int = 1
+    """Gradient steps per loop trip of the update scan (``lax.scan(unroll=...)``): the same
+    updates, fewer trips of the device loop, a longer compile."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
@@ -138,7 +147,7 @@ class PearlConfig:
             raise ValueError(f"sac_form must be one of {SAC_FORMS}, got {self.sac_form!r}")
         for name in ("latent_size", "num_train_tasks", "envs_per_task", "grad_steps",
                      "meta_batch", "batch_size", "context_batch", "replay_capacity",
-                     "iterations"):
+                     "iterations", "update_unroll"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.prior_episodes < 1 or self.posterior_episodes < 0:

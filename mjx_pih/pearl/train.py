@@ -43,6 +43,7 @@ class TrainingState(NamedTuple):
 class Trainer(NamedTuple):
     init: Any  # key -> TrainingState
     iteration: Any  # (TrainingState, variant code or None) -> (TrainingState, metrics)
+    update: Any  # (TrainingState, key, variant code or None) -> (TrainingState, metrics)
     networks: Any
     scales: dict[str, float]
     config: PearlConfig
@@ -92,6 +93,12 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     optimizer = optax.adam(config.learning_rate)
     if config.max_grad_norm > 0:  # off: plain Adam, so older checkpoints' state still fits
         optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optimizer)
+    value_optimizer = optimizer
+    if config.flat_optimizer:
+        optimizer = optax.flatten(optimizer)
+        # Without a V network its optimizer's state (over {}) is never updated, and
+        # optax.flatten cannot flatten nothing: it keeps the unflattened structure.
+        value_optimizer = optimizer if value_form else value_optimizer
     envs = num_tasks * config.envs_per_task
     env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
     prior_steps = config.prior_episodes * length
@@ -141,7 +148,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             params=params, target_q={} if value_form else params["q"], target_v=v_params,
             log_alpha=log_alpha,
             opt_critic=optimizer.init(critic_params), opt_policy=optimizer.init(params["policy"]),
-            opt_alpha=optimizer.init(log_alpha), opt_value=optimizer.init(v_params),
+            opt_alpha=optimizer.init(log_alpha), opt_value=value_optimizer.init(v_params),
             rl_buffer=buffers.init(example, num_tasks, config.replay_capacity),
             encoder_buffer=buffers.init(example, num_tasks, encoder_steps),
             key=k_next, env_steps=jnp.zeros((), jnp.int32), grad_steps=jnp.zeros((), jnp.int32))
@@ -176,7 +183,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             (_, v_metrics), v_grad = jax.value_and_grad(value_loss, has_aux=True)(
                 params["v"], critic_params["q"], params["policy"], state.log_alpha,
                 batch.obs, c_metrics["z"], k_value)
-            v_updates, opt_value = optimizer.update(v_grad, state.opt_value)
+            v_updates, opt_value = value_optimizer.update(v_grad, state.opt_value)
             new_params["v"] = optax.apply_updates(params["v"], v_updates)
             target_q = state.target_q
             target_v = optax.incremental_update(new_params["v"], state.target_v, config.tau)
@@ -192,6 +199,15 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         metrics["alpha"] = jnp.exp(log_alpha)
         metrics["critic_grad_norm"] = optax.global_norm(c_grad)  # before any clipping
         return new, metrics
+
+    def update(state: TrainingState, key, variant=None):
+        """The ``grad_steps`` gradient steps of one iteration (a ``lax.scan``), alone: the
+        iteration's second half, and what ``benchmarks/update_latency.py`` times."""
+        variant = config.variant if variant is None else variant
+        state, sgd_metrics = jax.lax.scan(lambda s, k: sgd_step(s, k, variant), state,
+                                          jax.random.split(key, config.grad_steps),
+                                          unroll=config.update_unroll)
+        return state, jax.tree.map(jnp.mean, sgd_metrics)
 
     def iteration(state: TrainingState, variant=None):
         """One collection + ``grad_steps`` updates. ``variant``: None for ``config.variant``,
@@ -223,12 +239,11 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
             env_steps = env_steps + envs * posterior_steps
         state = state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer, key=key,
                                env_steps=env_steps)
-        state, sgd_metrics = jax.lax.scan(lambda s, k: sgd_step(s, k, variant), state,
-                                          jax.random.split(k_sgd, config.grad_steps))
-        metrics.update(jax.tree.map(jnp.mean, sgd_metrics))
+        state, sgd_metrics = update(state, k_sgd, variant)
+        metrics.update(sgd_metrics)
         return state, metrics
 
-    return Trainer(init, iteration, networks, scales, config, env, bellman_target)
+    return Trainer(init, iteration, update, networks, scales, config, env, bellman_target)
 
 
 def place(state: TrainingState, mesh) -> TrainingState:
