@@ -36,7 +36,7 @@ from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
-from mjx_pih.evaluation import adaptation_curves, steps_to_reach
+from mjx_pih.evaluation import adaptation_curves, joint_adaptation_curves, steps_to_reach
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
 from mjx_pih.pearl.context import variant_code
@@ -277,13 +277,21 @@ def main(argv=None) -> int:
     if args.joint and args.variants:
         log(f"{args.setting}: training {' + '.join(args.variants)} × {args.seeds} seeds "
             "in one run")
-        _, state, train_s, done = train_variant(env, base, args.seeds, train_tasks, log,
-                                                args.max_train_s, variants=args.variants)
+        trainer, state, train_s, done = train_variant(env, base, args.seeds, train_tasks, log,
+                                                      args.max_train_s, variants=args.variants)
         setting["joint_variants"] = list(args.variants)  # one training wall clock for all
+        record(complete=False)  # the training's timing, before the evaluation
+        # All variants' curves in one rollout per mode (the variant a traced code): one
+        # compile, the same curves as one call per variant (tests/test_evaluation.py).
+        t0 = time.perf_counter()
+        curves = joint_adaptation_curves(trainer, state.params, args.variants, task_sets,
+                                         args.adapt_steps, args.trials, jax.random.PRNGKey(1))
+        eval_s = time.perf_counter() - t0
         for k, variant in enumerate(args.variants):
-            config = dataclasses.replace(base, variant=variant)
-            evaluate(variant, make_trainer(env, config, train_tasks),
-                     variant_runs(state, k, args.seeds), train_s, done)
+            setting["curves"][variant] = curves[variant]
+            setting["timing_s"][variant] = {
+                "train": train_s, "eval_all_variants": eval_s, "iterations_done": done,
+                "env_steps_per_seed": int(variant_runs(state, k, args.seeds).env_steps[0])}
     else:
         for variant in args.variants:
             config = dataclasses.replace(base, variant=variant)

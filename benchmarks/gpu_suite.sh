@@ -5,8 +5,8 @@
 #
 # Stages:
 #   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
-#                per-seed exports. 60 iterations took 436 s on an H100 (52 s compile,
-#                319 s training, the rest evaluation): pass MAX_TRAIN_S 330.
+#                per-seed exports. MAX_TRAIN_S 330 gave 57 iterations in 456 s on an H200
+#                (48 s compile, 335 s training, the rest evaluation).
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
@@ -52,15 +52,15 @@ peer)
     ;;
 position | orientation)
     # One variant per command: at the paper preset one variant's 3 seeds alone fill it
-    # (MP in the learner stage: 436 s for 60 iterations on an H100).
+    # (MP in the learner stage: 456 s for 57 iterations on an H200).
     variant=${VARIANT:?VARIANT=OP, MP or MR (orientation: OP or MP), SAC (position), or joint}
     if [ "$variant" = joint ]; then
         # All variants × seeds in one compiled run (compare_variants --joint): one seed leaves
         # the GPU mostly idle, so the variants may fit one command together.
         variants="OP MP MR"
         [ "$stage" = orientation ] && variants="OP MP"
-        # compile, then ≈ 100 s of evaluation per variant (a guess: not yet timed on a GPU);
-        # each variant's curves are written as soon as they are done.
+        # compile, then the evaluation of all variants in one rollout per mode: 64 s for
+        # OP, MP and MR × 2 seeds on an H200 (compare_h200/), so 100 per variant is ample.
         budget=$((max_train_s + 100 + 100 * $(wc -w <<<"$variants")))
         # shellcheck disable=SC2086  # the variants are separate arguments
         run cmp_joint benchmarks.compare_variants --setting "$stage" --variants $variants \

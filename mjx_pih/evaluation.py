@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_pih.pearl.adaptation import MODES, adapt
+from mjx_pih.pearl.context import variant_code
 
 SCHEMA_VERSION = 1
 
@@ -26,29 +27,52 @@ def adaptation_curves(trainer, params, task_sets: dict[str, np.ndarray], steps: 
     trial of every task for all seeds. Returns a JSON-ready dict: per set and mode the mean
     and std across seeds, the per-seed curves, and the mean return of the trials.
     """
-    seeds = jax.tree.leaves(params)[0].shape[0]
+    return joint_adaptation_curves(trainer, params, [trainer.config.variant], task_sets,
+                                   steps, trials, key, modes)[trainer.config.variant]
+
+
+def joint_adaptation_curves(trainer, params, variants, task_sets: dict[str, np.ndarray],
+                            steps: int, trials: int, key: jax.Array, modes=MODES) -> dict:
+    """``adaptation_curves`` of several context variants' runs in one rollout per mode.
+
+    ``params`` has a leading axis of ``len(variants) · seeds`` runs, variant-major (as
+    ``benchmarks/compare_variants --joint`` trains them); the variant is a traced code, so
+    all variants share one compile. Every variant gets the seed keys a call of
+    ``adaptation_curves`` for it alone would use, so the curves equal separate calls.
+    Returns {variant: curves}."""
+    runs = jax.tree.leaves(params)[0].shape[0]
+    if runs % len(variants):
+        raise ValueError(f"{runs} runs do not split into {len(variants)} variants")
+    seeds = runs // len(variants)
+    codes = jnp.repeat(jnp.asarray([variant_code(v) for v in variants]), seeds)
     names = list(task_sets)
     arrays = [np.asarray(task_sets[name], np.float32) for name in names]
     bounds = np.cumsum([0] + [a.shape[0] * trials for a in arrays])
     all_tasks = jnp.asarray(np.concatenate(arrays))
-    curves = {"schema_version": SCHEMA_VERSION, "variant": trainer.config.variant,
-              "latent_size": trainer.config.latent_size, "steps": steps,
-              "trials_per_task": trials, "seeds": seeds,
-              "sets": {name: {"tasks_mm": (a[:, :2] * 1e3).tolist()}
-                       for name, a in zip(names, arrays)}}
+    curves = {v: {"schema_version": SCHEMA_VERSION, "variant": v,
+                  "latent_size": trainer.config.latent_size, "steps": steps,
+                  "trials_per_task": trials, "seeds": seeds,
+                  "sets": {name: {"tasks_mm": (a[:, :2] * 1e3).tolist()}
+                           for name, a in zip(names, arrays)}}
+              for v in variants}
     for index, mode in enumerate(modes):
-        def one(p, k, mode=mode):
-            result = adapt(trainer, p, all_tasks, k, steps, mode, trials)
+        def one(p, k, code, mode=mode):
+            result = adapt(trainer, p, all_tasks, k, steps, mode, trials, variant=code)
             return result.first_success, result.returns
 
-        keys = jax.random.split(jax.random.fold_in(key, index), seeds)
-        first, returns = map(np.asarray, jax.jit(jax.vmap(one))(params, keys))
+        keys = jnp.tile(jax.random.split(jax.random.fold_in(key, index), seeds),
+                        (len(variants), 1))
+        first, returns = map(np.asarray, jax.jit(jax.vmap(one))(params, keys, codes))
         k = np.arange(1, steps + 1)
-        for name, lo, hi in zip(names, bounds[:-1], bounds[1:]):
-            curve = np.mean(first[:, None, lo:hi] <= k[None, :, None], axis=2)  # (seeds, steps)
-            curves["sets"][name][mode] = {
-                "mean": curve.mean(0).tolist(), "std": curve.std(0).tolist(),
-                "per_seed": curve.tolist(), "mean_return": float(returns[:, lo:hi].mean())}
+        for j, variant in enumerate(variants):
+            rows = slice(j * seeds, (j + 1) * seeds)
+            for name, lo, hi in zip(names, bounds[:-1], bounds[1:]):
+                # (seeds, steps)
+                curve = np.mean(first[rows, None, lo:hi] <= k[None, :, None], axis=2)
+                curves[variant]["sets"][name][mode] = {
+                    "mean": curve.mean(0).tolist(), "std": curve.std(0).tolist(),
+                    "per_seed": curve.tolist(),
+                    "mean_return": float(returns[rows, lo:hi].mean())}
     return curves
 
 

@@ -1,6 +1,7 @@
 """Evaluation suite: curves over seeds, JSON schema round-trip, figures, mismatch errors."""
 
 import json
+from dataclasses import replace
 
 import jax
 import numpy as np
@@ -10,6 +11,7 @@ from eval import plots
 from mjx_pih.evaluation import (
     adaptation_curves,
     check_run_matches,
+    joint_adaptation_curves,
     load_curves,
     save_curves,
     steps_to_reach,
@@ -24,15 +26,47 @@ TINY = PearlConfig(num_train_tasks=4, envs_per_task=2, grad_steps=5, meta_batch=
 
 
 @pytest.fixture(scope="module")
-def curves():
+def trained():
     env = PointGoalEnv()
     tasks = env.tasks(4)
     trainer = make_trainer(env, TINY, tasks)
     states = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), 2))
     states, _ = jax.jit(jax.vmap(trainer.iteration))(states)
-    return adaptation_curves(trainer, states.params, {"training": tasks,
-                                                      "test": env.tasks(3, seed=5)},
+    return env, tasks, states.params
+
+
+@pytest.fixture(scope="module")
+def curves(trained):
+    env, tasks, params = trained
+    trainer = make_trainer(env, TINY, tasks)
+    return adaptation_curves(trainer, params, {"training": tasks,
+                                               "test": env.tasks(3, seed=5)},
                              steps=25, trials=2, key=jax.random.PRNGKey(1))
+
+
+def test_joint_curves_equal_one_call_per_variant(trained):
+    """Two variants' runs in one rollout (the variant a traced code) give each variant the
+    curves of its own call; the same params under OP and MP give other curves, so the code
+    reaches the context."""
+    env, tasks, params = trained
+    sets = {"training": tasks}
+    both = jax.tree.map(lambda x: np.concatenate([x, x]), params)  # OP's 2 seeds, MP's 2
+    trainer = make_trainer(env, TINY, tasks)
+    joint = joint_adaptation_curves(trainer, both, ["OP", "MP"], sets, 15, 2,
+                                    jax.random.PRNGKey(1))
+    for variant in ("OP", "MP"):
+        alone = adaptation_curves(make_trainer(env, replace(TINY, variant=variant), tasks),
+                                  params, sets, 15, 2, jax.random.PRNGKey(1))
+        assert joint[variant]["variant"] == variant
+        for mode in ("single", "trajectory"):
+            a, b = alone["sets"]["training"][mode], joint[variant]["sets"]["training"][mode]
+            np.testing.assert_allclose(a["per_seed"], b["per_seed"])
+            np.testing.assert_allclose(a["mean_return"], b["mean_return"], rtol=1e-5)
+    returns = [joint[v]["sets"]["training"]["single"]["mean_return"] for v in ("OP", "MP")]
+    assert abs(returns[0] - returns[1]) > 1e-6
+    with pytest.raises(ValueError, match="do not split"):
+        joint_adaptation_curves(trainer, both, ["OP", "MP", "MR"], sets, 15, 2,
+                                jax.random.PRNGKey(1))
 
 
 def test_curves_shapes_and_ranges(curves):

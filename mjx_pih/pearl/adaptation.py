@@ -35,8 +35,12 @@ class AdaptationResult(NamedTuple):
 
 
 def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
-          trials_per_task: int = 1, deterministic=False) -> AdaptationResult:
-    """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task."""
+          trials_per_task: int = 1, deterministic=False, variant=None) -> AdaptationResult:
+    """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task.
+
+    ``variant``: None for ``trainer.config.variant``, or a context variant's name or code
+    (``context.variant_code``, may be traced: one compile evaluates OP, MP and MR)."""
+    variant = trainer.config.variant if variant is None else variant
     if mode not in MODES:
         raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
     env, config, scales = trainer.env, trainer.config, trainer.scales
@@ -65,7 +69,7 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         step = transition(state, action, nxt, motion_key)
         new_mean, new_var = trainer.networks.encoder.apply(
             params["encoder"],
-            context_features(config.variant, step, scales["obs"], scales["signal"]))
+            context_features(variant, step, scales["obs"], scales["signal"]))
         f_mean, f_var = f_mean.at[:, t].set(new_mean), f_var.at[:, t].set(new_var)
         mask = mask.at[:, t].set(1.0)
         update = jnp.ones((n,), bool) if mode == "single" else nxt.done > 0

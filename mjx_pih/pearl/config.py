@@ -102,13 +102,16 @@ class PearlConfig:
     "Where the late critic error sits")."""
     flat_optimizer: bool = False
     """True: each Adam (critic with encoder, policy, α, V) runs over its parameters
-    flattened into one vector (``optax.flatten``): the same update, in a few kernels
-    instead of a few per layer. A GPU update is latency-bound (benchmarks/README.md, "The
-    GPU learner run"), so the kernel count is its cost; ``benchmarks/update_latency.py``
-    measures it. Checkpoints saved with one setting resume only with the same."""
+    flattened into one vector (``optax.flatten``): the same update in fewer kernels.
+    Checkpoints saved with one setting resume only with the same.
+
+    Measured (``benchmarks/update_latency.py``, H200, paper preset; benchmarks/results/
+    update_latency_h200_4e9b7d5.json): no gain. The update is 0.74 ms per step either way,
+    210 → 191 kernels, the GPU busy all along: it is arithmetic, not launches."""
     update_unroll: int = 1
     """Gradient steps per loop trip of the update scan (``lax.scan(unroll=...)``): the same
-    updates, fewer trips of the device loop, a longer compile."""
+    updates, fewer trips of the device loop, a longer compile. Measured as above at 4:
+    0.80 / 1.18 ms per step at 1 / 3 seeds against 0.74 / 1.21 unrolled once."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
@@ -176,8 +179,14 @@ PRESETS = {
     "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=200, meta_batch=8,
                          batch_size=128, context_batch=64, replay_capacity=5_000,
                          iterations=24, max_grad_norm=10.0),
-    # The GPU run of the issue: many tasks and envs, many updates per iteration.
-    "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=500,
+    # The GPU run of the issue: many tasks and envs, many updates per iteration. 1000
+    # updates per iteration, not 500: collection, not the update, is most of an iteration
+    # on the GPU (0.74 ms per update, benchmarks/results/update_latency_h200_4e9b7d5.json),
+    # so doubling them costs 11 % per iteration (5.3 → 5.9 s at 3 seeds). Success within
+    # 100 steps on training tasks, 3 seeds, ~60 iterations: 97.7 / 85.2 / 92.3 % with 500
+    # (train_pearl_mp_paper_h100_60it.json), 99.8 / 98.2 / 90.9 % with 1000
+    # (train_pearl_mp_paper_h200_g1000.json, 57 iterations).
+    "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=1000,
                          meta_batch=16, batch_size=256, context_batch=100,
                          replay_capacity=50_000, iterations=60, max_grad_norm=10.0),
 }
