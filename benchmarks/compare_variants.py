@@ -304,8 +304,14 @@ def main(argv=None) -> int:
                     if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",
                                  "iterations")}
         sac_base["hidden"] = tuple(sac_base["hidden"])
-        runs = [sac_curve(env, sac_base, task, args.sac_iterations, 4, jax.random.PRNGKey(i))
-                for i, task in enumerate(task_sets["test"][: args.sac_tasks])]
+        runs = []
+        for i, task in enumerate(task_sets["test"][: args.sac_tasks]):
+            t0 = time.perf_counter()
+            runs.append(sac_curve(env, sac_base, task, args.sac_iterations, args.trials,
+                                  jax.random.PRNGKey(i)))
+            log(f"  SAC from scratch, test task {i + 1}/{args.sac_tasks}: success "
+                f"{' '.join(f'{x:.2f}' for x in runs[-1][1])} "
+                f"({time.perf_counter() - t0:.0f} s)")
         setting["sac"] = {"env_steps": [r[0] for r in runs], "success": [r[1] for r in runs]}
     result = record(complete=True)
     print_claims(result["claims"])

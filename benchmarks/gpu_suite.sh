@@ -60,8 +60,7 @@ position | orientation)
         variants="OP MP MR"
         [ "$stage" = orientation ] && variants="OP MP"
         # compile, then the evaluation of all variants in one rollout per mode: 64 s for
-        # OP, MP and MR × 2 seeds on an H200 (compare_h200/), so 100 per variant is ample.
-        budget=$((max_train_s + 100 + 100 * $(wc -w <<<"$variants")))
+        # OP, MP and MR × 2 seeds on an H200 (compare_h200/), inside the default budget.
         # shellcheck disable=SC2086  # the variants are separate arguments
         run cmp_joint benchmarks.compare_variants --setting "$stage" --variants $variants \
             --joint --preset "$preset" --seeds "${SEEDS:-3}" --max-train-s "$max_train_s" \
