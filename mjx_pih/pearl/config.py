@@ -182,7 +182,7 @@ PRESETS = {
     # The GPU run of the issue: many tasks and envs, many updates per iteration. 1000
     # updates per iteration, not 500: collection, not the update, is most of an iteration
     # on the GPU (0.74 ms per update, benchmarks/results/update_latency_h200_4e9b7d5.json),
-    # so doubling them costs 11 % per iteration (5.3 → 5.9 s at 3 seeds). Success within
+    # so 500 more cost ≈ 0.6 s of a ≈ 5.3–5.9 s iteration at 3 seeds. Success within
     # 100 steps on training tasks, 3 seeds, ~60 iterations: 97.7 / 85.2 / 92.3 % with 500
     # (train_pearl_mp_paper_h100_60it.json), 99.8 / 98.2 / 90.9 % with 1000
     # (train_pearl_mp_paper_h200_g1000.json, 57 iterations).
