@@ -81,11 +81,6 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     return trainer, state, time.perf_counter() - t0, done
 
 
-def variant_runs(state, k: int, seeds: int):
-    """``variants[k]``'s seeds of a joint state (``train_variant(..., variants=...)``)."""
-    return jax.tree.map(lambda x: x[k * seeds:(k + 1) * seeds], state)
-
-
 def sac_curve(env, base, task, iterations, trials, key):
     """SAC from scratch on one task: success of the deterministic policy after each iteration."""
     config = sac_from_scratch("m", **base)
@@ -291,7 +286,7 @@ def main(argv=None) -> int:
             setting["curves"][variant] = curves[variant]
             setting["timing_s"][variant] = {
                 "train": train_s, "eval_all_variants": eval_s, "iterations_done": done,
-                "env_steps_per_seed": int(variant_runs(state, k, args.seeds).env_steps[0])}
+                "env_steps_per_seed": int(state.env_steps[k * args.seeds])}  # variant-major
     else:
         for variant in args.variants:
             config = dataclasses.replace(base, variant=variant)

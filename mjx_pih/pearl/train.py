@@ -93,12 +93,13 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     optimizer = optax.adam(config.learning_rate)
     if config.max_grad_norm > 0:  # off: plain Adam, so older checkpoints' state still fits
         optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optimizer)
+    # Without a V network its optimizer's state (over {}) is never updated, and
+    # optax.flatten cannot flatten nothing: it keeps the unflattened optimizer.
     value_optimizer = optimizer
     if config.flat_optimizer:
         optimizer = optax.flatten(optimizer)
-        # Without a V network its optimizer's state (over {}) is never updated, and
-        # optax.flatten cannot flatten nothing: it keeps the unflattened structure.
-        value_optimizer = optimizer if value_form else value_optimizer
+        if value_form:
+            value_optimizer = optimizer
     envs = num_tasks * config.envs_per_task
     env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
     prior_steps = config.prior_episodes * length
