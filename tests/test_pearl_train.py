@@ -63,6 +63,31 @@ def test_encoder_buffer_holds_prior_or_both_episodes(env, encoder_posterior):
         np.testing.assert_array_equal(np.asarray(e), np.asarray(r[:, :n]))
 
 
+@pytest.mark.parametrize("concurrent", [False, True])
+def test_posterior_episodes_use_this_or_the_last_iterations_context(env, concurrent):
+    """Sequential collection infers the posterior from this iteration's prior episodes, so
+    the encoder buffer carried in the state does not touch what is collected; concurrent
+    collection infers it from that carried buffer (z ~ prior while it is empty), so emptying
+    it changes the posterior episodes and leaves the prior episodes as they were."""
+    config = dataclasses.replace(TINY, grad_steps=1, concurrent_collection=concurrent)
+    trainer = make_trainer(env, config, env.tasks(config.num_train_tasks))
+    step = jax.jit(trainer.iteration)
+    state, _ = step(trainer.init(jax.random.PRNGKey(0)))
+    emptied = state._replace(encoder_buffer=state.encoder_buffer._replace(
+        size=jnp.zeros_like(state.encoder_buffer.size)))
+    n = config.envs_per_task * env.config.episode_length
+    start = int(state.rl_buffer.insert)
+    new = [jax.tree.map(lambda x: np.asarray(x[:, start:start + 2 * n]), s.rl_buffer.data)
+           for s, _ in (step(state), step(emptied))]
+    assert int(step(state)[0].env_steps) == 2 * int(state.env_steps)
+    for a, b in zip(jax.tree.leaves(new[0]), jax.tree.leaves(new[1])):
+        np.testing.assert_array_equal(a[:, :n], b[:, :n])  # prior episodes
+        if not concurrent:
+            np.testing.assert_array_equal(a[:, n:], b[:, n:])
+    if concurrent:
+        assert not np.array_equal(new[0].action[:, n:], new[1].action[:, n:])
+
+
 def test_joint_variants_equal_separate_runs(env):
     """One vmapped iteration over variant codes trains OP, MP and MR exactly as three runs
     with the variant fixed in the config (same keys, same start)."""

@@ -67,6 +67,14 @@ class PearlConfig:
     benchmarks/results/train_pearl_mp_cpu_200it_g50_camera_seed2_clip10_16tasks{,_encpost}
     .json): best snapshot 71 / 49 % (train / test) with it, 77.5 / 81 % without; the same
     late fall of success and rise of the critic loss in both."""
+    concurrent_collection: bool = False
+    """True: the prior and the posterior episodes of an iteration are collected at once, as
+    one scan over twice the envs, the posterior's z inferred from the previous iteration's
+    encoder buffer (its prior episodes) instead of this iteration's; in the first iteration
+    the posterior envs act on z ~ prior. On a GPU the env step of 1 024 envs costs little
+    more at 2 048 (benchmarks/results/env_throughput_*), so this halves the sequential env
+    steps of an iteration. Needs ``posterior_episodes == prior_episodes``. False: oyster's
+    order (prior episodes, then the posterior from them)."""
     grad_steps: int = 100
     """Gradient steps per iteration."""
     meta_batch: int = 16
@@ -155,6 +163,10 @@ class PearlConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.prior_episodes < 1 or self.posterior_episodes < 0:
             raise ValueError("prior_episodes must be >= 1 and posterior_episodes >= 0")
+        if self.concurrent_collection and self.posterior_episodes != self.prior_episodes:
+            raise ValueError("concurrent_collection needs posterior_episodes == "
+                             f"prior_episodes, got {self.posterior_episodes} and "
+                             f"{self.prior_episodes}")
         if self.meta_batch > self.num_train_tasks:
             raise ValueError(f"meta_batch={self.meta_batch} exceeds num_train_tasks="
                              f"{self.num_train_tasks}")

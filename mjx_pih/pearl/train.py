@@ -101,7 +101,6 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         if value_form:
             value_optimizer = optimizer
     envs = num_tasks * config.envs_per_task
-    env_tasks = jnp.repeat(train_tasks, config.envs_per_task, axis=0)  # (envs, 3)
     prior_steps = config.prior_episodes * length
     posterior_steps = config.posterior_episodes * length
     per_iter = config.envs_per_task * (prior_steps + posterior_steps)
@@ -114,10 +113,14 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     def features(t: Transition, variant) -> jax.Array:
         return context_features(variant, t, scales["obs"], scales["signal"])
 
-    def collect(params, z, key, steps):
-        """``steps`` env steps of every env with its own z (envs, latent)."""
+    def collect(params, z, key, steps, copies=1):
+        """``steps`` env steps of every env with its own z (copies · envs, latent). The envs
+        are task-major, each task's ``copies`` groups of ``envs_per_task`` side by side.
+        Returns per group its transitions (tasks, envs_per_task · steps, ...) and its
+        fraction of envs that succeeded."""
         k_reset, k_scan = jax.random.split(key)
-        first = shard(reset_batch(env, k_reset, env_tasks))
+        tasks_rep = jnp.repeat(train_tasks, copies * config.envs_per_task, axis=0)
+        first = shard(reset_batch(env, k_reset, tasks_rep))
 
         def body(state, k):
             mean, log_std = networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
@@ -127,15 +130,28 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
                                             nxt.info["success"])
 
         _, (trans, success) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
-        # (steps, envs, ...) → (tasks, envs_per_task · steps, ...)
-        trans = jax.tree.map(
-            lambda x: jnp.swapaxes(x, 0, 1).reshape(num_tasks, -1, *x.shape[2:]), trans)
         solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
-        return shard(trans), jnp.mean(solved)
+        solved = solved.reshape(num_tasks, copies, config.envs_per_task).mean(axis=(0, 2))
 
-    def task_posterior(params, encoder_buffer, key, variant):
-        ctx = buffers.sample(encoder_buffer, key, jnp.arange(num_tasks), config.context_batch)
-        return posterior_fn(params["encoder"], features(ctx, variant))
+        def group(x, c):  # (steps, envs · copies, ...) → group c: (tasks, ept · steps, ...)
+            x = x.reshape(steps, num_tasks, copies, config.envs_per_task, *x.shape[2:])
+            x = jnp.moveaxis(x[:, :, c], 0, 2)
+            return x.reshape(num_tasks, -1, *x.shape[3:])
+
+        return [(shard(jax.tree.map(lambda x, c=c: group(x, c), trans)), solved[c])
+                for c in range(copies)]
+
+    def prior_z(key):
+        """z ~ N(0, I) per env (z = 0 without context)."""
+        z = jax.random.normal(key, (envs, config.latent_size))
+        return z if config.use_context else jnp.zeros_like(z)
+
+    def posterior_z(params, encoder_buffer, k_ctx, k_z, variant):
+        """z per env, drawn from its task's posterior over a context batch of the buffer."""
+        ctx = buffers.sample(encoder_buffer, k_ctx, jnp.arange(num_tasks), config.context_batch)
+        post = posterior_fn(params["encoder"], features(ctx, variant))
+        return sample(k_z, jax.tree.map(
+            lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
 
     def init(key: jax.Array) -> TrainingState:
         k_net, k_next = jax.random.split(key)
@@ -218,20 +234,30 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         variant = config.variant if variant is None else variant
         key, k_prior_z, k_prior, k_ctx, k_post_z, k_post, k_sgd = jax.random.split(state.key, 7)
         params = state.params
-        z_prior = jax.random.normal(k_prior_z, (envs, config.latent_size))
-        if not config.use_context:
-            z_prior = jnp.zeros_like(z_prior)
-        prior_trans, prior_success = collect(params, z_prior, k_prior, prior_steps)
+        z_prior = prior_z(k_prior_z)
+        if config.concurrent_collection:
+            # the posterior from the last iteration's encoder buffer, so both groups of
+            # envs run in one scan; the first iteration has none: z ~ prior there too
+            z_task = jnp.where(state.encoder_buffer.size > 0,
+                               posterior_z(params, state.encoder_buffer, k_ctx, k_post_z,
+                                           variant),
+                               prior_z(k_post))
+            z_both = jnp.stack([z.reshape(num_tasks, config.envs_per_task, -1)
+                                for z in (z_prior, z_task)], axis=1).reshape(2 * envs, -1)
+            (prior_trans, prior_success), post_group = collect(
+                params, z_both, k_prior, prior_steps, copies=2)
+        else:
+            (prior_trans, prior_success), = collect(params, z_prior, k_prior, prior_steps)
         rl_buffer = buffers.add(state.rl_buffer, prior_trans)
         rl_buffer = rl_buffer._replace(data=shard(rl_buffer.data))
         encoder_buffer = buffers.filled(prior_trans)
         metrics = {"prior_success": prior_success}
         env_steps = state.env_steps + envs * prior_steps
         if posterior_steps:
-            post = task_posterior(params, encoder_buffer, k_ctx, variant)
-            z_task = sample(k_post_z, jax.tree.map(
-                lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
-            post_trans, post_success = collect(params, z_task, k_post, posterior_steps)
+            if not config.concurrent_collection:
+                z_task = posterior_z(params, encoder_buffer, k_ctx, k_post_z, variant)
+                (post_group,) = collect(params, z_task, k_post, posterior_steps)
+            post_trans, post_success = post_group
             rl_buffer = buffers.add(rl_buffer, post_trans)
             if config.encoder_posterior:
                 encoder_buffer = buffers.filled(shard(jax.tree.map(
