@@ -33,8 +33,10 @@ def run_header(benchmark: str, module: str, argv, commit: str) -> dict:
 
 def write_result(path: str, result: dict) -> None:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
+    tmp = f"{path}.tmp"  # a crash while writing leaves the last complete file in place
+    with open(tmp, "w") as f:
         json.dump(result, f, indent=2)
+    os.replace(tmp, path)
     print(f"wrote {path}")
 
 

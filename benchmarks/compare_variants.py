@@ -81,6 +81,15 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     return trainer, state, time.perf_counter() - t0, done
 
 
+def rates(state, run: int, done: int, train_s: float) -> dict:
+    """Iterations, env steps and gradient steps of one seed (``run``: its index on the
+    state's leading axis), and their rates over the training seconds."""
+    env_steps, grad_steps = int(state.env_steps[run]), int(state.grad_steps[run])
+    return {"iterations_done": done, "env_steps_per_seed": env_steps,
+            "grad_steps_per_seed": grad_steps, "env_steps_per_s_per_seed": env_steps / train_s,
+            "grad_steps_per_s_per_seed": grad_steps / train_s}
+
+
 def sac_curve(env, base, task, iterations, trials, key):
     """SAC from scratch on one task: success of the deterministic policy after each iteration."""
     config = sac_from_scratch("m", **base)
@@ -134,7 +143,7 @@ def claims(result: dict, level: float = 0.95) -> list[dict]:
                 reached = [s for s in sac_steps if s is not None]
                 sac_env = ([sac["env_steps"][i][s - 1] for i, s in enumerate(sac_steps)
                             if s is not None])
-                ratio = (np.mean(sac_env) / mp_steps) if (sac_env and mp_steps) else None
+                ratio = float(np.mean(sac_env) / mp_steps) if (sac_env and mp_steps) else None
                 rows.append({"setting": setting,
                              "claim": "SAC from scratch needs >= 5x MP's steps (to 90%)",
                              "measured": {"MP_steps": mp_steps, "SAC_env_steps": sac_env,
@@ -151,6 +160,8 @@ def claims(result: dict, level: float = 0.95) -> list[dict]:
                              "measured": {"MP": mp, "OP": op},
                              "reached": mp is not None and op is not None and mp >= 0.9
                              and op <= mp - 0.5})
+    for row in rows:  # numpy scalars from the comparisons: plain JSON values
+        row["reached"] = bool(row["reached"])
     return rows
 
 
@@ -215,6 +226,13 @@ def main(argv=None) -> int:
         merged["claims"] = claims(merged)
         print_claims(merged["claims"])
         write_result(os.path.join(args.out_dir, "compare_merged.json"), merged)
+        from eval import plots
+
+        for name, setting in settings.items():  # every variant of a setting in one figure
+            if setting["curves"]:
+                path = os.path.join(args.out_dir, f"success_{name}_merged.png")
+                plots.success_figure(setting["curves"], path)
+                print(f"wrote {path}")
         return 0
 
     def log(line):
@@ -265,8 +283,7 @@ def main(argv=None) -> int:
             trainer, state.params, task_sets, args.adapt_steps, args.trials,
             jax.random.PRNGKey(1))
         setting["timing_s"][variant] = {"train": train_s, "eval": time.perf_counter() - t0,
-                                        "iterations_done": done,
-                                        "env_steps_per_seed": int(state.env_steps[0])}
+                                        **rates(state, 0, done, train_s)}
         record(complete=False)
 
     if args.joint and args.variants:
@@ -285,8 +302,8 @@ def main(argv=None) -> int:
         for k, variant in enumerate(args.variants):
             setting["curves"][variant] = curves[variant]
             setting["timing_s"][variant] = {
-                "train": train_s, "eval_all_variants": eval_s, "iterations_done": done,
-                "env_steps_per_seed": int(state.env_steps[k * args.seeds])}  # variant-major
+                "train": train_s, "eval_all_variants": eval_s,
+                **rates(state, k * args.seeds, done, train_s)}  # variant-major
     else:
         for variant in args.variants:
             config = dataclasses.replace(base, variant=variant)

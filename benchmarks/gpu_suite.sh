@@ -6,7 +6,8 @@
 # Stages:
 #   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
 #                per-seed exports. MAX_TRAIN_S 330 gave 57 iterations in 456 s on an H200
-#                (48 s compile, 335 s training, the rest evaluation).
+#                (48 s compile, 335 s training, the rest evaluation) before the preset's
+#                concurrent collection; with it, 60 iterations train in 306 s on an H100.
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
@@ -52,7 +53,8 @@ peer)
     ;;
 position | orientation)
     # One variant per command: at the paper preset one variant's 3 seeds alone fill it
-    # (MP in the learner stage: 456 s for 57 iterations on an H200).
+    # (MP, concurrent collection, 60 iterations: 371 s on an H100; sequential collection
+    # stopped at 53 iterations by MAX_TRAIN_S 385, 458 s).
     variant=${VARIANT:?VARIANT=OP, MP or MR (orientation: OP or MP), SAC (position), or joint}
     if [ "$variant" = joint ]; then
         # All variants × seeds in one compiled run (compare_variants --joint): one seed leaves

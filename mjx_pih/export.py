@@ -7,6 +7,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mjx_pih.deploy import export_format
@@ -64,6 +65,27 @@ def export_params(params, pearl: PearlConfig, env_config: EnvConfig, out_dir: st
         **(extra or {}),
     }
     return export_format.write(out_dir, arrays, manifest)
+
+
+def unflatten(arrays: dict[str, np.ndarray]) -> dict:
+    """{'prefix/a/b': x} → {'prefix': {'a': {'b': x}}}, the inverse of ``flatten``."""
+    tree: dict = {}
+    for name, value in arrays.items():
+        *parents, leaf = name.split("/")
+        node = tree
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return tree
+
+
+def load_export(directory: str) -> tuple[dict, PearlConfig, EnvConfig]:
+    """An export's encoder + policy params (as JAX arrays, the trainer's layout) and the
+    configs it was trained with, to evaluate an exported agent in simulation."""
+    arrays, manifest = export_format.read(directory)
+    params = jax.tree.map(jnp.asarray, unflatten(arrays))
+    return (params, pearl_config_from_dict(manifest["pearl_config"]),
+            EnvConfig.from_dict(manifest["env_config"]))
 
 
 def pearl_config_from_dict(fields: dict) -> PearlConfig:

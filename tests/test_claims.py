@@ -1,5 +1,7 @@
 """The claims table of benchmarks/compare_variants.py on hand-made curves."""
 
+import json
+
 import numpy as np
 
 from benchmarks.compare_variants import claims
@@ -32,6 +34,7 @@ def test_claims_reached_and_missed():
     assert rows["MR below MP (test, single, 100 steps)"]["reached"]
     sac = rows["SAC from scratch needs >= 5x MP's steps (to 90%)"]
     assert sac["measured"]["ratio"] == 500 / 60 and sac["reached"]
+    json.dumps(rows)  # the table goes into the results JSON as it is
 
     result["settings"]["position"]["curves"]["MP"] = _variant(40, 130, None)  # test too slow
     rows = {r["claim"]: r for r in claims(result)}
@@ -46,3 +49,25 @@ def test_orientation_claim():
         "curves": {"MP": _variant(50, 50, None), "OP": _variant(None, None, None)}}}}
     rows = claims(result)
     assert len(rows) == 2 and all(r["reached"] for r in rows)
+
+
+def test_merge_joins_split_runs_into_one_table_and_figure(tmp_path):
+    """compare_variants --merge: one file per variant become one setting with both
+    variants' curves, the claims over both, and the merged success figure."""
+    from benchmarks import compare_variants
+
+    paths = []
+    for variant, curves in (("MP", _variant(40, 60, 120)), ("OP", _variant(None, None, None))):
+        part = {"device": "cpu", "wall_clock_s": 1.0, "settings": {"position": {
+            "adapt_steps": 150, "curves": {variant: curves}, "timing_s": {variant: {}}}}}
+        paths.append(str(tmp_path / f"compare_position_{variant}.json"))
+        with open(paths[-1], "w") as f:
+            json.dump(part, f)
+    out = tmp_path / "merged"
+    assert compare_variants.main(["--merge", *paths, "--out-dir", str(out)]) == 0
+    with open(out / "compare_merged.json") as f:
+        merged = json.load(f)
+    assert set(merged["settings"]["position"]["curves"]) == {"MP", "OP"}
+    rows = {r["claim"]: r for r in merged["claims"]}
+    assert rows["MP >= 80% on OOD tasks where OP fails"]["reached"]
+    assert (out / "success_position_merged.png").stat().st_size > 10_000

@@ -15,7 +15,7 @@ from mjx_pih.deploy import export_format
 from mjx_pih.deploy.robot import SafeRobot, SafetyStop
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
 from mjx_pih.env_config import EnvConfig
-from mjx_pih.export import export_params
+from mjx_pih.export import export_params, load_export
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.context import context_size
 from mjx_pih.pearl.networks import make_networks
@@ -63,6 +63,17 @@ def test_parity_with_jax(exported):
                                       jnp.asarray(z, jnp.float32))
     np.testing.assert_allclose(policy.action(o, z), np.tanh(j_act_mean), atol=1e-5)
     assert np.std(policy.action(o, z)) > 1e-3  # not a trivially constant output
+
+
+def test_load_export_gives_back_the_params_and_configs(exported):
+    """load_export returns the trainer's params layout, leaf for leaf, and the configs."""
+    _, params, out, _ = exported
+    loaded, pearl, env_config = load_export(out)
+    want = {"encoder": params["encoder"], "policy": params["policy"]}
+    assert jax.tree.structure(loaded) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert pearl == PEARL and env_config == ENV
 
 
 def test_sampled_action_parity(exported, tmp_path):

@@ -198,9 +198,15 @@ PRESETS = {
     # 100 steps on training tasks, 3 seeds, ~60 iterations: 97.7 / 85.2 / 92.3 % with 500
     # (train_pearl_mp_paper_h100_60it.json), 99.8 / 98.2 / 90.9 % with 1000
     # (train_pearl_mp_paper_h200_g1000.json, 57 iterations).
+    # Concurrent collection: on one H100, 3 seeds, 5.1 s per iteration against 7.3 s, and
+    # single-transition success within 100 steps of ≥ 97.5 % for every seed on training
+    # and test tasks after 60 iterations (compare_h100/compare_position_MP_concurrent.json;
+    # sequential, 53 iterations in the same time: 96.3 / 100 / 100 % train,
+    # 94.4 / 98.4 / 100 % test, compare_position_MP.json).
     "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=1000,
                          meta_batch=16, batch_size=256, context_batch=100,
-                         replay_capacity=50_000, iterations=60, max_grad_norm=10.0),
+                         replay_capacity=50_000, iterations=60, max_grad_norm=10.0,
+                         concurrent_collection=True),
 }
 
 
