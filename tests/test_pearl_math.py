@@ -197,3 +197,20 @@ def test_buffers_ring_and_sample():
     assert set(np.unique(got["x"][1, :, 0])) <= {1.0, 2.0}
     with pytest.raises(ValueError, match="capacity"):
         buffers.add(buf, {"x": jnp.zeros((3, 5, 2))})
+
+
+def test_buffer_windows_are_aligned_runs_of_one_task():
+    """sample_window: per task one run k·w … (k+1)·w − 1 of that task's entries, every
+    full run drawn (12 entries, windows of 4: runs starting at 0, 4, 8)."""
+    data = {"x": jnp.arange(2 * 12.0).reshape(2, 12) + jnp.array([[0.0], [100.0]])}
+    buf = buffers.filled(data)
+    starts = set()
+    for i in range(40):
+        got = np.asarray(buffers.sample_window(buf, jax.random.PRNGKey(i), jnp.array([1, 0]),
+                                               4)["x"])
+        assert got.shape == (2, 4)
+        np.testing.assert_array_equal(np.diff(got, axis=1), 1.0)  # consecutive entries
+        assert got[0, 0] >= 100 and got[1, 0] < 100  # task 1's, then task 0's
+        assert got[1, 0] % 4 == 0
+        starts.add(int(got[1, 0]))
+    assert starts == {0, 4, 8}

@@ -88,6 +88,29 @@ def test_posterior_episodes_use_this_or_the_last_iterations_context(env, concurr
         assert not np.array_equal(new[0].action[:, n:], new[1].action[:, n:])
 
 
+def test_window_context_is_one_envs_consecutive_steps(env):
+    """context_sampling='window': a context is one env's run of consecutive transitions
+    (each next observation is the following observation, but where an episode ended), and
+    the iteration trains on it; pooled draws do not chain so."""
+    from mjx_pih.pearl import buffers
+
+    config = dataclasses.replace(TINY, grad_steps=2, context_sampling="window")
+    trainer = make_trainer(env, config, env.tasks(config.num_train_tasks))
+    state, metrics = jax.jit(trainer.iteration)(trainer.init(jax.random.PRNGKey(0)))
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    ids = jnp.arange(config.num_train_tasks)
+
+    def chained(ctx):
+        following = np.asarray(ctx.next_obs[:, :-1]) == np.asarray(ctx.obs[:, 1:])
+        return np.all(following.all(-1) | (np.asarray(ctx.done[:, :-1]) > 0))
+
+    window = buffers.sample_window(state.encoder_buffer, jax.random.PRNGKey(1), ids,
+                                   env.config.episode_length)
+    assert chained(window)
+    assert not chained(buffers.sample(state.encoder_buffer, jax.random.PRNGKey(1), ids,
+                                      env.config.episode_length))
+
+
 def test_joint_variants_equal_separate_runs(env):
     """One vmapped iteration over variant codes trains OP, MP and MR exactly as three runs
     with the variant fixed in the config (same keys, same start)."""
@@ -279,6 +302,10 @@ def test_bad_config_and_cli_errors_before_compile():
         PearlConfig(num_train_tasks=4, meta_batch=8)
     with pytest.raises(ValueError, match="motion_source"):
         PearlConfig(motion_source="lidar")
+    with pytest.raises(ValueError, match="context_sampling"):
+        PearlConfig(context_sampling="recent")
+    with pytest.raises(ValueError, match="concurrent_collection"):
+        PearlConfig(concurrent_collection=True, posterior_episodes=2)
     with pytest.raises(ValueError, match="mode"):
         trainer, params = _trained_params(PointGoalEnv())
         adapt(trainer, params, jnp.zeros((1, 3)), jax.random.PRNGKey(0), 5, "episode")

@@ -51,3 +51,14 @@ def sample(buffers: TaskBuffers, key: jax.Array, task_ids: jax.Array, n: int) ->
     """``n`` uniform draws from each of the tasks ``task_ids``: leaves (len(task_ids), n, ...)."""
     idx = jax.random.randint(key, (task_ids.shape[0], n), 0, jnp.maximum(buffers.size, 1))
     return jax.tree.map(lambda d: d[task_ids[:, None], idx], buffers.data)
+
+
+def sample_window(buffers: TaskBuffers, key: jax.Array, task_ids: jax.Array,
+                  window: int) -> Any:
+    """One aligned run of ``window`` consecutive entries per task (entries
+    ``k · window … (k + 1) · window − 1``, k uniform over the full runs): one env's
+    collection window when every env wrote ``window`` steps in a row."""
+    runs = jnp.maximum(buffers.size // window, 1)
+    start = jax.random.randint(key, (task_ids.shape[0], 1), 0, runs) * window
+    idx = start + jnp.arange(window)
+    return jax.tree.map(lambda d: d[task_ids[:, None], idx], buffers.data)

@@ -27,6 +27,7 @@ from mjx_pih.pearl.context import VARIANTS
 
 MOTION_SOURCES = ("privileged", "camera")
 SAC_FORMS = ("target_q", "v_network")
+CONTEXT_SAMPLINGS = ("pooled", "window")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +68,18 @@ class PearlConfig:
     benchmarks/results/train_pearl_mp_cpu_200it_g50_camera_seed2_clip10_16tasks{,_encpost}
     .json): best snapshot 71 / 49 % (train / test) with it, 77.5 / 81 % without; the same
     late fall of success and rise of the critic loss in both."""
+    context_sampling: str = "pooled"
+    """What context a task's posterior is inferred from, in the updates and for the
+    posterior episodes: 'pooled' (oyster's) — ``context_batch`` transitions drawn from all
+    of the task's encoder-buffer transitions, i.e. from its ``envs_per_task`` prior
+    episodes; 'window' — the ``episode_length`` consecutive transitions of one env's
+    collection window (one z ~ prior; an episode, and the start of the next where it
+    succeeded early), as trajectory-based adaptation infers its first posterior from one
+    prior trajectory.
+
+    Measured for an agent trained pooled (benchmarks/results/trajectory_context.json):
+    acting on the posterior of its own prior trajectory it succeeds far less often than on
+    a pooled context of as many transitions."""
     concurrent_collection: bool = False
     """True: the prior and the posterior episodes of an iteration are collected at once, as
     one scan over twice the envs, the posterior's z inferred from the previous iteration's
@@ -163,6 +176,9 @@ class PearlConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.prior_episodes < 1 or self.posterior_episodes < 0:
             raise ValueError("prior_episodes must be >= 1 and posterior_episodes >= 0")
+        if self.context_sampling not in CONTEXT_SAMPLINGS:
+            raise ValueError(f"context_sampling must be one of {CONTEXT_SAMPLINGS}, got "
+                             f"{self.context_sampling!r}")
         if self.concurrent_collection and self.posterior_episodes != self.prior_episodes:
             raise ValueError("concurrent_collection needs posterior_episodes == "
                              f"prior_episodes, got {self.posterior_episodes} and "

@@ -146,9 +146,15 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         z = jax.random.normal(key, (envs, config.latent_size))
         return z if config.use_context else jnp.zeros_like(z)
 
+    def context(encoder_buffer, key, task_ids):
+        """The tasks' contexts (``config.context_sampling``): leaves (tasks, n, ...)."""
+        if config.context_sampling == "window":
+            return buffers.sample_window(encoder_buffer, key, task_ids, length)
+        return buffers.sample(encoder_buffer, key, task_ids, config.context_batch)
+
     def posterior_z(params, encoder_buffer, k_ctx, k_z, variant):
-        """z per env, drawn from its task's posterior over a context batch of the buffer."""
-        ctx = buffers.sample(encoder_buffer, k_ctx, jnp.arange(num_tasks), config.context_batch)
+        """z per env, drawn from its task's posterior over a context of the buffer."""
+        ctx = context(encoder_buffer, k_ctx, jnp.arange(num_tasks))
         post = posterior_fn(params["encoder"], features(ctx, variant))
         return sample(k_z, jax.tree.map(
             lambda x: jnp.repeat(x, config.envs_per_task, axis=0), post))
@@ -173,8 +179,7 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     def sgd_step(state: TrainingState, key, variant):
         k_tasks, k_ctx, k_rl, k_critic, k_actor, k_value = jax.random.split(key, 6)
         task_ids = jax.random.choice(k_tasks, num_tasks, (config.meta_batch,), replace=False)
-        ctx = features(buffers.sample(state.encoder_buffer, k_ctx, task_ids,
-                                      config.context_batch), variant)
+        ctx = features(context(state.encoder_buffer, k_ctx, task_ids), variant)
         raw = buffers.sample(state.rl_buffer, k_rl, task_ids, config.batch_size)
         batch = raw._replace(obs=raw.obs * scales["obs"], next_obs=raw.next_obs * scales["obs"],
                              reward=reward_signal(variant, raw) * scales["reward"])
