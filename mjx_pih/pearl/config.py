@@ -13,7 +13,8 @@ Choices not fixed by the paper or SPEC.md (oyster's defaults where it has one):
 * Every iteration each training task collects ``prior_episodes`` episodes per env with
   z ~ prior (into the RL and the encoder buffer, which holds only this iteration's prior
   data, as oyster's) and ``posterior_episodes`` with z ~ posterior (RL buffer only, or
-  both with ``encoder_posterior``).
+  both with ``encoder_posterior``). With ``concurrent_collection`` (the paper preset) the
+  two run in one scan, the posterior from the previous iteration's encoder buffer.
 """
 
 from __future__ import annotations

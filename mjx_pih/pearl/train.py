@@ -1,7 +1,8 @@
 """Fully jitted PEARL meta-training: ``make_trainer`` returns pure ``init`` and ``iteration``.
 
-One iteration = collection for all training tasks at once (z ~ prior, then z ~ posterior)
-followed by ``grad_steps`` updates, all inside one ``jit``; ``sgd_step`` is scanned as in
+One iteration = collection for all training tasks at once (z ~ prior, then z ~ posterior;
+or both in one scan with ``concurrent_collection``) followed by ``grad_steps`` updates, all
+inside one ``jit``; ``sgd_step`` is scanned as in
 brax's SAC. Seeds are a batch: ``jax.vmap(iteration)`` over stacked states trains several
 seeds with one compile. The Python loop (``train/``) only logs, evaluates and checkpoints.
 """
