@@ -24,6 +24,7 @@ measures, on test tasks, with ``--episodes`` prior episodes per task:
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -36,9 +37,8 @@ from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
 from mjx_pih.pearl.context import context_features
-from mjx_pih.pearl.networks import sample_action
 from mjx_pih.pearl.posterior import product_of_gaussians, sample
-from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
+from mjx_pih.pearl.rollout import MOTION_KEYS, policy_rollout, reset_batch
 from mjx_pih.pearl.train import make_trainer
 
 
@@ -55,17 +55,10 @@ def measure(export: str, num_tasks: int, episodes: int, key) -> dict:
     def episode(k, z):
         """One episode of every env with its own fixed z: transitions (steps, n), success."""
         k_reset, k_scan = jax.random.split(k)
-        first = reset_batch(env, k_reset, env_tasks)
-
-        def body(state, k_a):
-            mean, log_std = trainer.networks.policy.apply(params["policy"],
-                                                          state.obs * scales["obs"], z)
-            action, _ = sample_action(k_a, mean, log_std)
-            nxt = jax.vmap(env.step)(state, action)
-            return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
-                                            nxt.info["success"])
-
-        _, (trans, success) = jax.lax.scan(body, first, jax.random.split(k_scan, length))
+        trans, success = policy_rollout(
+            env, functools.partial(trainer.networks.policy.apply, params["policy"]),
+            reset_batch(env, k_reset, env_tasks), z, jax.random.split(k_scan, length),
+            motion_key, scales["obs"])
         return trans, jnp.mean(jnp.any(success > 0, axis=0))
 
     @jax.jit

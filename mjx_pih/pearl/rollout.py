@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_pih.pearl.context import Transition
+from mjx_pih.pearl.networks import sample_action
 
 MOTION_KEYS = {"privileged": "motion_to_hole", "camera": "camera_motion_to_hole"}
 
@@ -39,3 +40,20 @@ def transition(state, action, next_state, motion_key: str) -> Transition:
 
 def reset_batch(env, key: jax.Array, tasks: jax.Array):
     return jax.vmap(env.reset_task)(jax.random.split(key, tasks.shape[0]), tasks)
+
+
+def policy_rollout(env, policy, first, z, keys: jax.Array, motion_key: str,
+                   obs_scale: float, constrain=lambda state: state):
+    """One step per key of every env acting on its own fixed z with actions sampled from
+    ``policy(obs · obs_scale, z) -> (mean, log_std)``, auto-resetting to ``first``.
+    ``constrain`` is applied to every stepped state (a sharding constraint). Returns the
+    transitions and the success flags, leaves (steps, envs, ...)."""
+    def body(state, k):
+        mean, log_std = policy(state.obs * obs_scale, z)
+        action, _ = sample_action(k, mean, log_std)
+        nxt = constrain(jax.vmap(env.step)(state, action))
+        return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
+                                        nxt.info["success"])
+
+    _, out = jax.lax.scan(body, first, keys)
+    return out

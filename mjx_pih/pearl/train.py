@@ -9,6 +9,7 @@ seeds with one compile. The Python loop (``train/``) only logs, evaluates and ch
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -20,9 +21,9 @@ from mjx_pih.pearl import buffers
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.context import Transition, context_features, context_size, reward_signal
 from mjx_pih.pearl.losses import make_losses
-from mjx_pih.pearl.networks import make_networks, sample_action
+from mjx_pih.pearl.networks import make_networks
 from mjx_pih.pearl.posterior import sample
-from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
+from mjx_pih.pearl.rollout import MOTION_KEYS, policy_rollout, reset_batch
 
 
 class TrainingState(NamedTuple):
@@ -122,15 +123,9 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
         k_reset, k_scan = jax.random.split(key)
         tasks_rep = jnp.repeat(train_tasks, copies * config.envs_per_task, axis=0)
         first = shard(reset_batch(env, k_reset, tasks_rep))
-
-        def body(state, k):
-            mean, log_std = networks.policy.apply(params["policy"], state.obs * scales["obs"], z)
-            action, _ = sample_action(k, mean, log_std)
-            nxt = shard(jax.vmap(env.step)(state, action))
-            return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
-                                            nxt.info["success"])
-
-        _, (trans, success) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
+        policy = functools.partial(networks.policy.apply, params["policy"])
+        trans, success = policy_rollout(env, policy, first, z, jax.random.split(k_scan, steps),
+                                        motion_key, scales["obs"], constrain=shard)
         solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
         solved = solved.reshape(num_tasks, copies, config.envs_per_task).mean(axis=(0, 2))
 
