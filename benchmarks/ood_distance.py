@@ -29,7 +29,7 @@ from benchmarks.common import run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
-from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.adaptation import adapt, success_curve
 from mjx_pih.pearl.train import make_trainer
 
 REPORT_STEPS = (50, 100, 150)
@@ -49,9 +49,10 @@ def rings_mm(train_offset_mm: float, outer_mm: float, width_mm: float) -> list[t
             for i, (lo, hi) in enumerate(itertools.pairwise(edges))]
 
 
-def measure(export: str, rings: list[tuple], per_ring: int, trials: int, steps: int,
-            key: jax.Array) -> dict:
-    params, pearl, env_config = load_export(export)
+def measure(export: str, loaded: tuple, rings: list[tuple], per_ring: int, trials: int,
+            steps: int, key: jax.Array) -> dict:
+    """``loaded``: the export's ``load_export`` tuple."""
+    params, pearl, env_config = loaded
     env = PegInHoleEnv(env_config)
     trainer = make_trainer(env, pearl, pearl.training_tasks(env_config))
     # Each ring its own draw (seeded by the ring's index), all rings in one rollout.
@@ -59,14 +60,15 @@ def measure(export: str, rings: list[tuple], per_ring: int, trials: int, steps: 
                                                 low_mm=lo, high_mm=hi)
                             for i, (lo, hi) in enumerate(rings)])
     run = jax.jit(lambda k: adapt(trainer, params, jnp.asarray(tasks), k, steps, "single",
-                                  trials_per_task=trials).first_success)
+                                  trials_per_task=trials))
     start = time.perf_counter()
-    first = np.asarray(jax.block_until_ready(run(key)))
+    result = jax.block_until_ready(run(key))
     seconds = time.perf_counter() - start
-    per_ring_first = first.reshape(len(rings), per_ring * trials)
+    # trials are task-major and tasks ring-major: ring i's trials are row i
+    by_ring = jax.tree.map(lambda x: x.reshape(len(rings), per_ring * trials), result)
     out = []
-    for (lo, hi), ring_first in zip(rings, per_ring_first):
-        curve = np.mean(ring_first[None, :] <= np.arange(1, steps + 1)[:, None], axis=1)
+    for i, (lo, hi) in enumerate(rings):
+        curve = np.asarray(success_curve(jax.tree.map(lambda x, i=i: x[i], by_ring), steps))
         out.append({"from_mm": round(lo, 3), "to_mm": hi, "holes": per_ring,
                     "trials": per_ring * trials,
                     **{f"success_within_{k}": float(curve[k - 1]) for k in REPORT_STEPS
@@ -120,19 +122,24 @@ def main(argv=None) -> None:
     for export in args.exports:
         if not os.path.isfile(os.path.join(export, "manifest.json")):
             parser.error(f"{export} is not an export directory (no manifest.json)")
-    train_offset = load_export(args.exports[0])[2].train_offset_mm
-    try:
-        rings = rings_mm(train_offset, args.outer_mm, args.ring_mm)
-    except ValueError as err:
-        parser.error(str(err))
+    # Each export loaded once, its rings from its own training square, all checked before
+    # the first compile.
+    agents = []
+    for export in args.exports:
+        loaded = load_export(export)
+        try:
+            rings = rings_mm(loaded[2].train_offset_mm, args.outer_mm, args.ring_mm)
+        except ValueError as err:
+            parser.error(f"{export}: {err}")
+        agents.append((export, loaded, rings))
 
     result = {**run_header("ood_distance", "benchmarks.ood_distance", argv, args.commit),
               "per_ring": args.per_ring, "trials_per_hole": args.trials, "steps": args.steps,
               "mode": "single", "agents": []}
     key = jax.random.PRNGKey(args.seed)
-    for export in args.exports:
+    for export, loaded, rings in agents:
         key, k = jax.random.split(key)
-        agent = measure(export, rings, args.per_ring, args.trials, args.steps, k)
+        agent = measure(export, loaded, rings, args.per_ring, args.trials, args.steps, k)
         result["agents"].append(agent)
         line = " / ".join(f"{100 * r['success_within_100']:.0f}" for r in agent["rings"])
         spans = ", ".join(f"{r['from_mm']:.0f}-{r['to_mm']:.0f}" for r in agent["rings"])
