@@ -197,6 +197,8 @@ def main(argv=None) -> int:
                              "and seed), not one after another; same results, one wall clock")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. kl_weight=0.01")
+    parser.add_argument("--env-set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="EnvConfig overrides, e.g. yaw_reward=false")
     parser.add_argument("--tag", default="", help="suffix of the output files (split runs)")
     parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
     parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
@@ -212,9 +214,14 @@ def main(argv=None) -> int:
             with open(path) as f:
                 parts.append(json.load(f))
         settings = {}
-        for part in parts:  # one file per setting, or per variant of a setting
+        for path, part in zip(files, parts):  # one file per setting, or per variant of one
             for name, setting in part["settings"].items():
                 into = settings.setdefault(name, {**setting, "curves": {}, "timing_s": {}})
+                # Results from before the field was recorded carry no env_config.
+                if "env_config" in setting and into.setdefault(
+                        "env_config", setting["env_config"]) != setting["env_config"]:
+                    parser.error(f"--merge: {path} ran {name} on another env config than "
+                                 "the files before it; merge only one env's results")
                 into["curves"].update(setting["curves"])
                 into["timing_s"].update(setting["timing_s"])
                 if "sac" in setting:
@@ -239,7 +246,12 @@ def main(argv=None) -> int:
         print(line, flush=True)
 
     t_start = time.perf_counter()
-    env_config = EnvConfig(variant=args.setting)
+    from benchmarks.train_pearl import parse_overrides
+
+    try:
+        env_config = EnvConfig(**{**parse_overrides(args.env_set), "variant": args.setting})
+    except (TypeError, ValueError) as err:
+        parser.error(f"--env-set: {err}")
     env = PegInHoleEnv(env_config)
     latent = 5 if args.setting == "orientation" else 2
     overrides = {"latent_size": latent}
@@ -247,7 +259,6 @@ def main(argv=None) -> int:
         overrides["iterations"] = args.iterations
     if args.grad_steps is not None:
         overrides["grad_steps"] = args.grad_steps
-    from benchmarks.train_pearl import parse_overrides
 
     unknown = sorted(set(args.variants) - set(VARIANTS))
     if unknown:
@@ -264,7 +275,8 @@ def main(argv=None) -> int:
                  "test": tasks_lib.test_tasks(env_config, args.test_tasks, base.seed),
                  "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, base.seed)}
     setting = {"adapt_steps": args.adapt_steps, "trials": args.trials, "seeds": args.seeds,
-               "pearl_config": dataclasses.asdict(base), "curves": {}, "timing_s": {}}
+               "pearl_config": dataclasses.asdict(base), "env_config": dataclasses.asdict(env_config),
+               "curves": {}, "timing_s": {}}
     out_json = os.path.join(args.out_dir, f"compare_{args.setting}{args.tag}.json")
 
     def record(complete: bool) -> dict:

@@ -186,9 +186,14 @@ class PegInHoleEnv(Env):
         return qpos[: self.observation_size]
 
     def _reward(self, qpos: jax.Array, task: jax.Array) -> jax.Array:
-        """r = −‖p_peg − p_actual_hole‖ (paper Eq. 1), hole point at the hole's bottom."""
+        """r = −‖p_peg − p_actual_hole‖ (paper Eq. 1), hole point at the hole's bottom; with
+        ``yaw_reward`` in the orientation variant the yaw error joins the norm, in metres."""
         hole_point = jnp.array([task[0], task[1], -self._depth])
-        return -jnp.linalg.norm(qpos[:3] - hole_point)
+        error = qpos[:3] - hole_point
+        if self._orientation and self.config.yaw_reward:
+            yaw_error = wrap_square(qpos[3] - task[2]) * self.config.yaw_motion_scale
+            error = jnp.append(error, yaw_error)
+        return -jnp.linalg.norm(error)
 
     def _detect(self, key, cam, qpos, task) -> camera_lib.Features:
         peg_yaw = qpos[3] if self._orientation else jnp.zeros(())

@@ -24,6 +24,10 @@ Choices not fixed by the paper or SPEC.md, and why:
 * The reward's hole point is the hole's *bottom* centre (r is maximal when fully inserted).
 * Motion towards the hole (Eq. 3) adds a yaw term in metres: ``yaw_motion_scale`` metres per
   radian, chosen so a full yaw step counts like a full translation step.
+* In the orientation variant the reward counts the yaw error too, on the same scale
+  (``yaw_reward``): the paper "modified the reward function ... to account for this
+  orientation uncertainty" (§V-A) without giving the form. Without it r is flat in yaw until
+  the peg drops in, and the critic sees no progress towards the hole's yaw.
 """
 
 from __future__ import annotations
@@ -163,6 +167,10 @@ class EnvConfig:
     """Per-episode constant bias std of the F/T sensor: (force N, torque N·m)."""
     yaw_motion_scale: float = 2.0 / 2.0 * 180.0 / math.pi * 1e-3
     """Metres of motion-towards-the-hole per radian of yaw (default: 2° counts as 2 mm)."""
+    yaw_reward: bool = True
+    """Orientation variant: r = −‖(p_peg − p_hole, yaw_motion_scale · (θ_peg − θ_hole))‖₂, the
+    yaw error wrapped to the square's 90° symmetry. False: r = −‖p_peg − p_hole‖₂ as in the
+    position variant (the yaw then shows in r only once the peg drops in)."""
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     """The eye-in-hand camera used for camera m."""
 

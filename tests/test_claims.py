@@ -71,3 +71,36 @@ def test_merge_joins_split_runs_into_one_table_and_figure(tmp_path):
     rows = {r["claim"]: r for r in merged["claims"]}
     assert rows["MP >= 80% on OOD tasks where OP fails"]["reached"]
     assert (out / "success_position_merged.png").stat().st_size > 10_000
+
+
+def test_merge_refuses_parts_run_on_different_envs(tmp_path, capsys):
+    """Two variants of one setting trained on different env configs (say with and without the
+    yaw reward) do not make one claims table."""
+    import pytest
+
+    from benchmarks import compare_variants
+
+    paths = []
+    for variant, yaw_reward in (("MP", True), ("OP", False)):
+        part = {"device": "cpu", "wall_clock_s": 1.0, "settings": {"orientation": {
+            "adapt_steps": 150, "curves": {variant: _variant(50, 50, None)},
+            "timing_s": {variant: {}}, "env_config": {"yaw_reward": yaw_reward}}}}
+        paths.append(str(tmp_path / f"compare_orientation_{variant}.json"))
+        with open(paths[-1], "w") as f:
+            json.dump(part, f)
+    with pytest.raises(SystemExit):
+        compare_variants.main(["--merge", *paths, "--out-dir", str(tmp_path / "merged")])
+    assert "another env config" in capsys.readouterr().err
+    assert not (tmp_path / "merged" / "compare_merged.json").exists()
+
+
+def test_bad_env_override_is_a_clear_error(tmp_path, capsys):
+    import pytest
+
+    from benchmarks import compare_variants
+
+    with pytest.raises(SystemExit):
+        compare_variants.main(["--setting", "orientation", "--env-set", "yaw_rewards=false",
+                               "--out-dir", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert "--env-set" in err and "yaw_rewards" in err

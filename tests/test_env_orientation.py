@@ -56,3 +56,32 @@ def test_only_yaw_aligned_pegs_insert(rollout):
     np.testing.assert_array_equal(np.asarray(final.info["success"]), [1, 0, 1, 0])
     z = np.asarray(final.obs[:, 2]) / MM
     np.testing.assert_allclose(z[[1, 3]], 0.0, atol=0.1)  # 10° / 20° off: on the plate
+
+
+def _hole_error(obs, hole_yaw, cfg):
+    """(x, y, z) to the hole's bottom centre (task xy = 0 here), as in r = −‖·‖."""
+    hole = np.array([0.0, 0.0, -cfg.hole_depth_mm * MM])
+    return np.asarray(obs[:, :3]) - hole, (np.asarray(obs[:, 3]) - hole_yaw) * cfg.yaw_motion_scale
+
+
+def test_reward_counts_the_yaw_error(rollout):
+    _, turned, _ = rollout
+    cfg = EnvConfig(variant="orientation")
+    xyz, yaw = _hole_error(turned.obs, HOLE_YAW, cfg)
+    expected = -np.sqrt(np.sum(xyz**2, axis=1) + yaw**2)
+    np.testing.assert_allclose(np.asarray(turned.reward), expected, rtol=1e-5)
+    # Same height above the hole: the aligned peg (env 2) scores above the turned-away one (3)
+    # by the yaw alone; 20° off at 1 mm per degree is 20 mm of error.
+    assert turned.reward[2] > turned.reward[3]
+    assert abs(yaw[3]) == pytest.approx(20 * DEG * cfg.yaw_motion_scale, rel=0.05)
+
+
+def test_position_only_reward_when_yaw_reward_is_off():
+    cfg = EnvConfig(variant="orientation", yaw_reward=False)
+    env = PegInHoleEnv(cfg)
+    tasks = jnp.asarray(np.column_stack([np.zeros((4, 2)), HOLE_YAW]), jnp.float32)
+    state = jax.vmap(env.reset_task)(jax.random.split(jax.random.PRNGKey(0), 4), tasks)
+    xyz, _ = _hole_error(state.obs, HOLE_YAW, cfg)
+    np.testing.assert_allclose(np.asarray(state.reward), -np.linalg.norm(xyz, axis=1), rtol=1e-5)
+    # Every env starts at the same pose: without the yaw term the hole's yaw does not show.
+    np.testing.assert_allclose(np.asarray(state.reward), np.asarray(state.reward)[0], rtol=1e-6)
