@@ -16,10 +16,15 @@ TURN = np.array([0.0, 0.0, 1.0, 1.0])  # yaw action for the first 5 steps (2° e
 
 
 @pytest.fixture(scope="module")
-def rollout():
+def fns():
     env = PegInHoleEnv(EnvConfig(variant="orientation"))
+    return env, jax.jit(jax.vmap(env.reset_task)), jax.jit(jax.vmap(env.step))
+
+
+@pytest.fixture(scope="module")
+def rollout(fns):
+    env, reset, step = fns
     assert env.observation_size == 4 and env.action_size == 4
-    reset, step = jax.jit(jax.vmap(env.reset_task)), jax.jit(jax.vmap(env.step))
     tasks = jnp.asarray(np.column_stack([np.zeros((4, 2)), HOLE_YAW]), jnp.float32)
     state = reset(jax.random.split(jax.random.PRNGKey(0), 4), tasks)
     turn = jnp.asarray(np.column_stack([np.zeros((4, 3)), TURN]), jnp.float32)
@@ -85,3 +90,38 @@ def test_position_only_reward_when_yaw_reward_is_off():
     np.testing.assert_allclose(np.asarray(state.reward), -np.linalg.norm(xyz, axis=1), rtol=1e-5)
     # Every env starts at the same pose: without the yaw term the hole's yaw does not show.
     np.testing.assert_allclose(np.asarray(state.reward), np.asarray(state.reward)[0], rtol=1e-6)
+
+
+def test_yaw_tolerance_lets_a_peg_5_degrees_off_drop_in(fns):
+    """The hole takes a peg within ~5° of its yaw (10° off stays on the plate, above)."""
+    _, reset, step = fns
+    yaw = np.array([5.0, -5.0, 3.0, -3.0]) * DEG
+    tasks = jnp.asarray(np.column_stack([np.zeros((4, 2)), yaw]), jnp.float32)
+    state = reset(jax.random.split(jax.random.PRNGKey(2), 4), tasks)
+    down = jnp.tile(jnp.array([[0.0, 0.0, -1.0, 0.0]]), (4, 1))
+    for _ in range(8):
+        state = step(state, down)
+    np.testing.assert_array_equal(np.asarray(state.info["success"]), [1, 1, 1, 1])
+
+
+def test_a_policy_that_knows_the_task_inserts_the_extreme_tasks(fns):
+    """Holes at the corners of the training square, ±15° off: moving straight to the hole's
+    xy and yaw while pressing down inserts each within 8 steps: the 15 mm descent to the
+    success depth at 2 mm per step, with the 4 mm and 15° (2° per step) covered on the way.
+    The yaw setting is hard to learn, not to do."""
+    env, reset, step = fns
+    cfg = env.config
+    corner = cfg.train_offset_mm * MM
+    tasks = jnp.asarray([[corner, corner, 15 * DEG], [-corner, corner, -15 * DEG],
+                         [corner, -corner, -15 * DEG], [-corner, -corner, 15 * DEG]],
+                        jnp.float32)
+    state = reset(jax.random.split(jax.random.PRNGKey(3), 4), tasks)
+    success_at = np.zeros(4, int)
+    for t in range(1, 13):
+        xy = (tasks[:, :2] - state.obs[:, :2]) / (cfg.max_step_mm * MM)
+        turn = (tasks[:, 2] - state.obs[:, 3]) / np.deg2rad(cfg.max_yaw_step_deg)
+        action = jnp.column_stack([xy, -jnp.ones(4), turn])  # the env clips to [-1, 1]
+        state = step(state, action)
+        success = np.asarray(state.info["success"]) > 0
+        success_at[(success_at == 0) & success] = t
+    assert np.all(success_at > 0) and success_at.max() <= 8, success_at
