@@ -24,14 +24,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from benchmarks.train_pearl import parse_overrides
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -132,7 +131,7 @@ def main(argv=None) -> int:
                         help="also score the buffer every N iterations (0: only at the end)")
     parser.add_argument("--target-keys", type=int, default=8,
                         help="next-action draws per transition for the fit / noise split")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/bellman_errors.json")
     args = parser.parse_args(argv)
     if args.iterations < 1 or args.top < 0 or args.probe_every < 0 or args.target_keys < 2:

@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl.config import preset
@@ -78,7 +77,7 @@ def main(argv=None) -> int:
     parser.add_argument("--no-update-only", action="store_true",
                         help="skip timing ours at 2 · grad_steps (the update rate alone): "
                              "one compile less")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/brax_sac_peer.json")
     args = parser.parse_args(argv)
     if args.iterations < 1 or args.num_envs < 1 or args.brax_epoch_steps < 1:

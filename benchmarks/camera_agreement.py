@@ -15,14 +15,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import os
 import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import camera as camera_lib
 from mjx_pih.env_config import CameraConfig
 from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes
@@ -132,7 +131,7 @@ def main(argv=None) -> int:
     parser.add_argument("--draws", type=int, default=20000)
     parser.add_argument("--image-draws", type=int, default=1000,
                         help="draws of the rendered-image case (0: skip it)")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/camera_agreement.json")
     args = parser.parse_args(argv)
     base = CameraConfig()

@@ -20,13 +20,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import os
 import sys
 import time
 
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.env_config import EnvConfig
 
 MM = 1e-3
@@ -125,7 +124,7 @@ def main(argv=None) -> int:
                         help="tip height above the plate (0: resting on it, where deployed "
                              "agents spend most moves)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/camera_coverage.json")
     parser.add_argument("--plot", default=None, help="write the maps as a PNG here")
     args = parser.parse_args(argv)

@@ -5,9 +5,26 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
 import sys
 
 import jax
+
+
+def default_commit() -> str:
+    """The commit a result names: $MJX_PIH_COMMIT (the device machine has no .git), else this
+    checkout's HEAD, with "+dirty" when tracked files differ from it; "unknown" outside git."""
+    if os.environ.get("MJX_PIH_COMMIT"):
+        return os.environ["MJX_PIH_COMMIT"]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=True,
+                              capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root,
+                               check=False).returncode
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
 
 
 def command_line(module: str, argv) -> str:

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
                         help="EnvConfig overrides, e.g. yaw_reward=false")
     parser.add_argument("--tag", default="", help="suffix of the output files (split runs)")
     parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out-dir", default="benchmarks/results/compare")
     args = parser.parse_args(argv)
 

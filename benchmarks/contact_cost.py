@@ -18,7 +18,6 @@ env steps with any, and success at the end.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
@@ -26,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -65,7 +64,7 @@ def main(argv=None) -> int:
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=2, help="timed passes over the cases")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/contact_cost.json")
     args = parser.parse_args(argv)
     if min(args.envs, args.steps, args.repeats) < 1:

@@ -16,7 +16,7 @@ import os
 import sys
 import tempfile
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.deploy import cli
 
 
@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     parser.add_argument("--missed-m", choices=["auto", "zero", "skip"], default="auto",
                         help="camera m with a feature missed: 0 terms, or kept out of the context "
                              "(auto: zero for camera-m agents, else skip)")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/deploy_sim.json")
     args = parser.parse_args(argv)
     summaries = {}

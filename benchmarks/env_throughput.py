@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 
@@ -26,7 +25,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -201,7 +200,7 @@ def main(argv=None) -> int:
     parser.add_argument("--solver-sweep", nargs="*", default=["1/4", "2/4"],
                         help="extra 'iterations/ls_iterations' settings timed at the ceiling "
                              "size (16384 or the largest size) with their scene facts")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/env_throughput.json")
     args = parser.parse_args(argv)
     if min(args.sizes) < 1 or args.steps < 1:

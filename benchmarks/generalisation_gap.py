@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import pearl_config_from_dict
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--plot", default=None, help="PNG of every episode (optional)")
     parser.add_argument("--coverage-tasks", type=int, nargs="*", default=[8, 16, 64],
                         help="training-set sizes whose test-hole coverage to report")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     args = parser.parse_args(argv)
     missing = [p for p in args.results if not os.path.isfile(p)]
     if missing:

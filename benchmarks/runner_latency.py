@@ -23,7 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import jax
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import export_params
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--frames", type=int, default=200, help="frames for detection timing")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/runner_latency.json")
     args = parser.parse_args(argv)
     env, pearl = EnvConfig(), PearlConfig()

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 
@@ -23,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import SAC_FORMS, PearlConfig, preset
 from mjx_pih.pearl.train import make_trainer
@@ -86,7 +85,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--trials", type=int, default=8)
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/sac_form_probe.json")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.eval_every < 1 or args.trials < 1:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 
@@ -21,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -55,7 +54,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pitches", type=float, nargs="+", default=[0.8, 1.0, 1.2],
                         help="spiral pitches in mm")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/spiral_baseline.json")
     args = parser.parse_args(argv)
     if args.holes < 1 or args.steps < 1 or min(args.pitches) <= 0:

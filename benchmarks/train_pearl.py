@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
                         help="also export each seed's params (deploy format) to DIR/seed<i>")
     parser.add_argument("--export", default="best", choices=["best", "final"],
                         help="which params --export-dir gets (best: the best snapshot)")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
     args = parser.parse_args(argv)
     overrides = {"variant": args.variant}

@@ -32,7 +32,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=16,
                         help="prior episodes per task (the paper preset's envs_per_task)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/trajectory_context.json")
     args = parser.parse_args(argv)
     if args.tasks < 1 or args.episodes < 1:

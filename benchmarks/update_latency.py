@@ -37,7 +37,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import run_header, write_result
+from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl import buffers
@@ -148,7 +148,7 @@ def main(argv=None) -> int:
                         help="gradient steps per call (default: the preset's)")
     parser.add_argument("--profile", action="store_true",
                         help="also trace one call of each option at the fewest seeds")
-    parser.add_argument("--commit", default=os.environ.get("MJX_PIH_COMMIT", "unknown"))
+    parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/update_latency.json")
     args = parser.parse_args(argv)
     if args.calls < 1 or min(args.seeds) < 1 or (args.grad_steps or 1) < 1:
