@@ -1,22 +1,9 @@
 """Configuration of PEARL meta-training, with presets for the named runs.
 
-Choices the paper does not fix (oyster's defaults where it has one):
-
-* SAC form (``sac_form``): "target_q" — twin Q + target Q networks + learned temperature
-  (modern SAC) — or "v_network" — oyster's twin Q + V + target V, here with the same learned
-  temperature so the two differ only in the value network. ``benchmarks/sac_form.py``
-  measures both (results/sac_form_*.json): on the hidden-goal probe they tie (final
-  success 90 ± 6 % vs 96 ± 3 % over 3 seeds, 63 % vs 59 % averaged over the curve), so the
-  default stays target_q, which needs no extra network.
-* Scales: each observation dimension is divided by its own action bound (positions by the
-  2 mm step, yaw by the yaw step: ``obs_scaling``), the context signal by the position step,
-  so a full step is 1 in every input; rewards are multiplied by ``reward_scale`` per metre
-  (r ∈ [-2, 0] at 100).
-* Every iteration each training task collects ``prior_episodes`` episodes per env with
-  z ~ prior (into the RL and the encoder buffer, which holds only this iteration's prior
-  data, as oyster's) and ``posterior_episodes`` with z ~ posterior (RL buffer only, or
-  both with ``encoder_posterior``). With ``concurrent_collection`` (the paper preset) the
-  two run in one scan, the posterior from the previous iteration's encoder buffer.
+Choices the paper does not fix take oyster's default where it has one; each measured choice
+has its section in docs/decisions.md. Every iteration each training task collects
+``prior_episodes`` episodes per env with z ~ prior (into the RL and the encoder buffer) and
+``posterior_episodes`` with z ~ posterior (RL buffer only, unless ``encoder_posterior``).
 """
 
 from __future__ import annotations
@@ -51,13 +38,12 @@ class PearlConfig:
     """False: z is fixed at 0 and the encoder is not trained — SAC from scratch (one task) or
     a no-context baseline (many tasks). See ``sac_from_scratch``."""
     sac_form: str = "target_q"
-    """'target_q' (twin Q + target Q) or 'v_network' (twin Q + V + target V, oyster's)."""
+    """'target_q' (twin Q + target Q) or 'v_network' (twin Q + V + target V, oyster's).
+    docs/decisions.md, "SAC form"."""
     obs_scaling: str = "per_dim"
-    """How observations are scaled for the networks: 'per_dim' — each dimension by its own
-    action bound (position / 2 mm, yaw / the yaw step), so a full step moves every input by
-    1; 'uniform' — every dimension by the position step, which scales yaw (radians) ×500
-    (runs saved before this field; it cost the yaw setting most of its success, see
-    docs/decisions.md)."""
+    """'per_dim': each input by its own action step, so a full step moves it by 1; 'uniform':
+    all by the position step (yaw ×500; configs saved before the field). docs/decisions.md,
+    "Observation scaling"."""
     latent_size: int = 2
     """Size of z: 2 for position uncertainty, 5 with orientation uncertainty."""
     hidden: tuple[int, ...] = (200, 200, 200)
@@ -74,52 +60,23 @@ class PearlConfig:
     posterior_episodes: int = 1
     """Episodes per env per iteration collected with z ~ posterior."""
     encoder_posterior: bool = False
-    """True: the posterior episodes enter the encoder buffer too (oyster's
-    ``num_steps_posterior``), so the context the encoder trains on includes transitions of
-    a policy that already acts on its z — what adaptation feeds it. False (oyster's
-    default): the encoder buffer holds the prior episodes only.
-
-    Measured on CPSH (CPU, camera m, 16 tasks × 1 env, 200 iterations × 50 updates, seed 2;
-    benchmarks/results/train_pearl_mp_cpu_200it_g50_camera_seed2_clip10_16tasks{,_encpost}
-    .json): best snapshot 71 / 49 % (train / test) with it, 77.5 / 81 % without; the same
-    late fall of success and rise of the critic loss in both."""
+    """True: posterior episodes enter the encoder buffer too (oyster's
+    ``num_steps_posterior``). docs/decisions.md, "Encoder buffer: prior episodes only"."""
     context_sampling: str = "pooled"
-    """What context a task's posterior is inferred from, in the updates and for the
-    posterior episodes: 'pooled' (oyster's) — ``context_batch`` transitions drawn from all
-    of the task's encoder-buffer transitions, i.e. from its ``envs_per_task`` prior
-    episodes; 'window' — the ``episode_length`` consecutive transitions of one env's
-    collection window (one z ~ prior; an episode, and the start of the next where it
-    succeeded early), as trajectory-based adaptation infers its first posterior from one
-    prior trajectory.
-
-    'mixed' — per task and gradient step (and per task for the posterior episodes) one
-    of the ``CONTEXT_KINDS``, drawn with the probabilities ``context_mix``: a 'window' (as
-    above), a 'prefix' (the first k of a run of ``context_batch`` consecutive
-    transitions that starts where an env's window starts, k uniform in 1 … context_batch;
-    past the window's end the run goes on in the next env's window of the task, so it is
-    one or two episodes from their start, as single-transition adaptation sees after k
-    steps) or 'pooled'. All kinds fill one array of max(episode_length, context_batch)
-    transitions; a mask keeps the drawn kind's transitions in the posterior product.
-
-    Measured for an agent trained pooled (benchmarks/results/record/comparison/trajectory_context.json):
-    acting on the posterior of its own prior trajectory it succeeds far less often than on
-    a pooled context of as many transitions. Trained on windows alone, trajectory-based
-    adaptation gains and single-transition adaptation loses: contexts of one kind only."""
+    """The context a task's posterior is inferred from in training: 'pooled' (oyster's:
+    ``context_batch`` transitions from all the task's prior episodes), 'window' (one env's
+    ``episode_length`` consecutive transitions, as trajectory-based adaptation sees) or
+    'mixed' (per task and step one of ``CONTEXT_KINDS`` with probabilities ``context_mix``;
+    a 'prefix' is the first k ∈ 1 … context_batch transitions of a run from an episode's
+    start, as single-transition adaptation sees after k steps). docs/decisions.md,
+    "Context mix for the encoder"."""
     context_mix: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
-    """With ``context_sampling="mixed"``: the probabilities of a window, a prefix and a
-    pooled context (``CONTEXT_KINDS``' order), given as non-negative weights (or the string
-    'w:p:o') and normalised to sum to 1. Unused by the other samplings. A batch
-    axis like seeds (``train.Hyper``): ``benchmarks/compare_variants --sweep context_mix=``
-    trains several mixes in one compile. The default, equal thirds, is a starting point
-    that no GPU run has measured yet."""
+    """With 'mixed': weights of window, prefix, pooled (or 'w:p:o'), normalised to sum 1; a
+    batch axis like seeds (``train.Hyper``). docs/decisions.md, "Context mix"."""
     concurrent_collection: bool = False
-    """True: the prior and the posterior episodes of an iteration are collected at once, as
-    one scan over twice the envs, the posterior's z inferred from the previous iteration's
-    encoder buffer (its prior episodes) instead of this iteration's; in the first iteration
-    the posterior envs act on z ~ prior. On a GPU the env step of 1 024 envs costs little
-    more at 2 048 (benchmarks/results/env_throughput_*), so this halves the sequential env
-    steps of an iteration. Needs ``posterior_episodes == prior_episodes``. False: oyster's
-    order (prior episodes, then the posterior from them)."""
+    """True: prior and posterior episodes in one scan over twice the envs, the posterior's z
+    from the previous iteration's encoder buffer; needs equal episode counts.
+    docs/decisions.md, "Concurrent collection in the paper preset"."""
     grad_steps: int = 100
     """Gradient steps per iteration."""
     meta_batch: int = 16
@@ -133,57 +90,24 @@ class PearlConfig:
     learning_rate: float = 3e-4
     """Adam learning rate of all networks (oyster: 3e-4)."""
     max_grad_norm: float = 0.0
-    """Clip each optimizer's gradient (critic with encoder, policy, α, V) to this global
-    norm before Adam; 0 turns clipping off (oyster clips nothing; the default, so configs
-    saved before this field load as trained).
-
-    The presets clip at 10. The critic's gradient norm (``critic_grad_norm``, the mean over
-    an iteration's updates) is 130–2200 in the first iteration, up to 83 in the next few,
-    median 1.0–1.3 from iteration 3 to 100 at smoke sizes, and median 2.6–6 after it, 15 at
-    most (the three runs below that trace it). Measured on CPSH with camera m (CPU, smoke
-    sizes, 200 iterations × 50 updates, benchmarks/results/
-    train_pearl_mp_cpu_200it_g50_camera*.json), success on training tasks unclipped →
-    clipped at 10:
-    seed 0: 43 → 79 % at iteration 100, 95 → 99 % at the end;
-    seed 1: 47 → 88 % at iteration 100, 19 → 72.5 % at the end (the unclipped run
-    collapsed late);
-    seed 2: 59 → 64 % at iteration 100, 47.5 → 64 % at the end.
-    Clipping does not stop the late growth of the critic loss and gradient norm (seed 2:
-    critic loss 0.06 → 0.7 clipped, → 1.6 unclipped), which is still open: it is the
-    critic's fit error on transitions that drop the peg into the hole, in tasks whose z
-    does not place the hole (``benchmarks/bellman_errors.py``; benchmarks/README.md,
-    "Where the late critic error sits")."""
+    """Clip each optimizer's gradient to this global norm before Adam; 0: off (oyster's,
+    and configs saved before the field). docs/decisions.md, "Gradient clipping"."""
     flat_optimizer: bool = False
-    """True: each Adam (critic with encoder, policy, α, V) runs over its parameters
-    flattened into one vector (``optax.flatten``): the same update in fewer kernels.
-    Checkpoints saved with one setting resume only with the same.
-
-    Measured (``benchmarks/update_latency.py``, H200, paper preset; benchmarks/results/
-    update_latency_h200_4e9b7d5.json): no gain. The update is 0.74 ms per step either way,
-    210 → 191 kernels, the GPU busy all along: it is arithmetic, not launches."""
+    """True: each Adam runs over its parameters flattened into one vector (resume needs the
+    same setting). docs/decisions.md, "Update kernels"."""
     update_unroll: int = 1
-    """Gradient steps per loop trip of the update scan (``lax.scan(unroll=...)``): the same
-    updates, fewer trips of the device loop, a longer compile. Measured as above at 4:
-    0.80 / 1.18 ms per step at 1 / 3 seeds against 0.74 / 1.21 unrolled once."""
+    """Gradient steps per trip of the update scan (``lax.scan(unroll=...)``).
+    docs/decisions.md, "Update kernels"."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
     """Polyak rate of the target Q networks."""
     target_entropy_per_dim: float = -0.5
-    """SAC's temperature target: entropy target = this × action size (−1: the usual −dim A).
-
-    Measured on CPSH (CPU, smoke sizes, 100 iterations, one seed each, benchmarks/results/
-    train_pearl_mp_cpu_100it_{solver8,entropy05}.json): with −1, α decays to ~0.05 and
-    success within 100 steps falls from 85 % (iterations 50–75) to 35 % / 37.5 % (train /
-    test) at 100; with −0.5, α settles at ~0.1 and the run ends at 92.5 % / 77.5 %."""
+    """SAC's entropy target per action dimension (−1: the usual −dim A). docs/decisions.md,
+    "Entropy target"."""
     kl_weight: float = 0.001
-    """kl_lambda: weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1).
-
-    Measured on CPSH (CPU, smoke preset, 24 × 200 updates, benchmarks/results/
-    train_pearl_mp_cpu_kl*.json): with 0.1 the posterior collapses to the prior (summed KL
-    0.04 by iteration 9) and the context goes unused; success within 100 steps on train /
-    test tasks is 31 / 22 % with 0.01 and 79 / 55 % with 0.001. A batch axis like seeds
-    (``train.Hyper``; ``benchmarks/compare_variants --sweep kl_weight=``)."""
+    """Weight of KL(q(z|c) ‖ N(0, I)) in the encoder loss (oyster: 0.1); a batch axis like
+    seeds (``train.Hyper``). docs/decisions.md, "KL weight"."""
     reward_scale: float = 100.0
     """SAC reward = signal [m] · reward_scale."""
     iterations: int = 50
@@ -264,24 +188,11 @@ class PearlConfig:
 
 
 PRESETS = {
-    # A CPU-sized run: minutes on 2 cores, and enough updates to learn part of the task
-    # (79 % / 55 % success on train / test tasks in benchmarks/results/
-    # train_pearl_mp_cpu_kl0001.json, which ran these sizes).
+    # A CPU-sized run: minutes on 2 cores (docs/decisions.md, "KL weight", ran these sizes).
     "smoke": PearlConfig(num_train_tasks=8, envs_per_task=2, grad_steps=200, meta_batch=8,
                          batch_size=128, context_batch=64, replay_capacity=5_000,
                          iterations=24, max_grad_norm=10.0),
-    # The GPU run of the issue: many tasks and envs, many updates per iteration. 1000
-    # updates per iteration, not 500: collection, not the update, is most of an iteration
-    # on the GPU (0.74 ms per update, benchmarks/results/archive/update_latency_h200_4e9b7d5.json),
-    # so 500 more cost ≈ 0.6 s of a ≈ 5.3–5.9 s iteration at 3 seeds. Success within
-    # 100 steps on training tasks, 3 seeds, ~60 iterations: 97.7 / 85.2 / 92.3 % with 500
-    # (train_pearl_mp_paper_h100_60it.json), 99.8 / 98.2 / 90.9 % with 1000
-    # (train_pearl_mp_paper_h200_g1000.json, 57 iterations).
-    # Concurrent collection: on one H100, 3 seeds, 5.1 s per iteration against 7.3 s, and
-    # single-transition success within 100 steps of ≥ 97.5 % for every seed on training
-    # and test tasks after 60 iterations (compare_h100/compare_position_MP_concurrent.json;
-    # sequential, 53 iterations in the same time: 96.3 / 100 / 100 % train,
-    # 94.4 / 98.4 / 100 % test, compare_position_MP.json).
+    # The GPU run of record: docs/decisions.md, "The paper preset".
     "paper": PearlConfig(num_train_tasks=64, envs_per_task=16, grad_steps=1000,
                          meta_batch=16, batch_size=256, context_batch=100,
                          replay_capacity=50_000, iterations=60, max_grad_norm=10.0,
