@@ -129,6 +129,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="a move whose camera features were missed: m's horizontal terms "
                              "0 (as the training camera model), or the move kept out of the "
                              "context; auto: zero for agents trained with camera m, else skip")
+    parser.add_argument("--shape", choices=["CPSH", "GPGH", "GPCS"], default="CPSH",
+                        help="the simulated robot's peg and hole (mjx_pih.deploy.shapes); "
+                             "the camera's detector knows the square hole only, so the "
+                             "others need --privileged-m")
     parser.add_argument("--out", default=None, help="write the summary JSON here")
     parser.add_argument("--force", action="store_true", help="replace an existing --out file")
     parser.add_argument("--allow-unsigned", action="store_true",
@@ -147,6 +151,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ood.add_argument("--ood-baseline", action="store_true",
                      help="subtract the round's mean m in L_OOD (OODConfig.baseline)")
     args = parser.parse_args(argv)
+    if args.shape != "CPSH" and not args.privileged_m:
+        parser.error(f"--shape {args.shape}: camera m detects the square hole only; "
+                     "add --privileged-m")
     if args.out is not None:
         problem = output_file_problem(args.out, args.force)
         if problem:
@@ -158,11 +165,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def default_robot(env_config, seed: int):
-    """The simulated robot with its camera (classic MuJoCo)."""
+def default_robot(env_config, seed: int, shape: str = "CPSH"):
+    """The simulated robot with its camera (classic MuJoCo), on the peg / hole ``shape``."""
     from mjx_pih.deploy.sim_robot import SimRobot
 
-    return SimRobot(env_config, seed=seed)
+    return SimRobot(env_config, seed=seed, shape=shape)
 
 
 def main(argv=None, make_robot=default_robot) -> int:
@@ -206,7 +213,9 @@ def main(argv=None, make_robot=default_robot) -> int:
     motion = "privileged" if args.privileged_m else "camera"
     from mjx_pih.deploy import vision
 
-    robot = make_robot(env_config, args.seed)
+    # fakes passed by tests take (env_config, seed); only another shape needs the third
+    robot = (make_robot(env_config, args.seed) if args.shape == "CPSH"
+             else make_robot(env_config, args.seed, args.shape))
     safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
                      manifest["workspace_high"], args.force_limit)
     setup = setup_from_manifest(manifest)
@@ -256,7 +265,8 @@ def main(argv=None, make_robot=default_robot) -> int:
     summary = {
         "export_dir": os.path.abspath(args.export_dir),
         "export_signed": export_format.is_signed(manifest),
-        "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
+        "variant": manifest["variant"], "shape": args.shape, "tasks": args.tasks,
+        "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
         "motion": motion,
         "missed_m": missed,

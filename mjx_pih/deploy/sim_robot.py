@@ -1,4 +1,5 @@
-"""A simulated robot for the deployment runner: classic CPU MuJoCo, the same CPSH scene.
+"""A simulated robot for the deployment runner: classic CPU MuJoCo, the training CPSH scene
+or another of the paper's peg / hole shapes (``mjx_pih.deploy.shapes``).
 
 It implements ``robot.Robot``: forward kinematics (joint positions), a move by Δ (horizontal
 then vertical phase, each servoing to measured pose + Δ for the env's substeps, as
@@ -24,25 +25,28 @@ import mujoco
 import numpy as np
 
 from mjx_pih import geometry
+from mjx_pih.deploy import shapes
 from mjx_pih.env_config import EnvConfig
-from mjx_pih.insertion import inserted
-from mjx_pih.scene import cpsh_model
 
 MM = 1e-3
 
 
 class SimRobot:
-    """CPSH on classic MuJoCo with a rendered wrist camera.
+    """A peg / hole shape (CPSH by default) on classic MuJoCo with a rendered wrist camera.
 
     Args:
       config: the env config the agent was trained with (scene, servo, camera ranges).
       seed: randomness of cameras and F/T noise.
       render: False skips the renderer (F/T-only use and fast tests).
+      shape: the peg and hole, a ``mjx_pih.deploy.shapes`` shape or its name (CPSH, GPGH,
+        GPCS).
     """
 
-    def __init__(self, config: EnvConfig | None = None, seed: int = 0, render: bool = True):
+    def __init__(self, config: EnvConfig | None = None, seed: int = 0, render: bool = True,
+                 shape: str | shapes.Shape = "CPSH"):
         self.config = config or EnvConfig()
-        self.model = cpsh_model(self.config)
+        self.shape = shapes.shape_named(shape)
+        self.model = shapes.scene_model(self.config, self.shape)
         self.data = mujoco.MjData(self.model)
         self.rng = np.random.default_rng(seed)
         self.camera_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
@@ -137,8 +141,9 @@ class SimRobot:
 
     # --- scoring and tests only (ground truth) --------------------------------------------
     def success(self) -> bool:
-        """The peg inserted in the actual hole (``mjx_pih.insertion``, as the MJX env)."""
-        return bool(inserted(np.asarray(self.data.qpos), np.asarray(self.task), self.config))
+        """The peg inserted in the actual hole (``mjx_pih.insertion``, as the MJX env, with
+        the shape's clearance: ``shapes.inserted``)."""
+        return shapes.inserted(self.shape, self.data.qpos, self.task, self.config)
 
     def place_tip(self, tip) -> None:
         """Put the peg tip at ``tip`` (x, y, z) at rest, without physics (frames, tests)."""

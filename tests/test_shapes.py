@@ -1,0 +1,214 @@
+"""The paper's peg / hole shapes on the simulated robot: scenes built from data, and physics
+facts per shape as for CPSH (aligned goes in, off by more than the clearance rests on top,
+walls or the shaft block sideways, a gear yawed off its slots does not enter)."""
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_pih.deploy import shapes
+from mjx_pih.deploy.sim_robot import SimRobot
+from mjx_pih.env_config import EnvConfig
+from mjx_pih.scene import cpsh_xml
+
+MM = 1e-3
+ENV = EnvConfig()
+NAMES = tuple(shapes.SHAPES)
+DOWN = np.array([0.0, 0.0, -2 * MM])
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return {name: SimRobot(ENV, seed=0, render=False, shape=name) for name in NAMES}
+
+
+def _press(robot, task, moves=8):
+    robot.reset(np.asarray(task, np.float64))
+    for _ in range(moves):
+        robot.move(DOWN)
+    return robot.read_pose()
+
+
+def _clearance(name):
+    return shapes.SHAPES[name].clearance_mm(ENV) * MM
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_aligned_peg_goes_in(robots, name):
+    robot = robots[name]
+    for task in ([0.0, 0.0, 0.0], [0.3 * MM, -0.2 * MM, 0.0], [-2 * MM, 3 * MM, 0.0]):
+        robot.reset(np.asarray(task))
+        robot.place_tip([task[0], task[1], ENV.start_height_mm * MM])  # over the actual hole
+        for _ in range(8):
+            robot.move(DOWN)
+        assert robot.success(), (name, task, robot.read_pose() / MM)
+        assert robot.read_pose()[2] <= -ENV.success_depth_mm * MM
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_offset_peg_rests_on_top_and_reads_the_push(robots, name):
+    """Off by three clearances in six directions (a sixth of the gear's symmetry and more):
+    the peg stays on the top surface, pressing with the servo's ~4 N (kp · 2 mm)."""
+    robot, off = robots[name], 3 * _clearance(name)
+    for angle in np.radians([0, 9, 18, 27, 36, 45]):
+        pose = _press(robot, [off * math.cos(angle), off * math.sin(angle), 0.0])
+        assert abs(pose[2]) < 0.2 * MM, (name, math.degrees(angle), pose / MM)
+        assert not robot.success()
+        assert np.linalg.norm(pose[:2]) < 0.5 * MM  # pressed down, not thrown off
+        wrench = robot.read_wrench()
+        assert 3.0 < wrench[2] < 5.0, (name, wrench)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_walls_block_sideways_at_the_clearance(robots, name):
+    robot, clearance = robots[name], _clearance(name)
+    for push in ([2 * MM, 0.0, 0.0], [0.0, -2 * MM, 0.0]):
+        start = _press(robot, [0.0, 0.0, 0.0])
+        assert robot.success()
+        robot.move(np.asarray(push))
+        moved = np.linalg.norm(robot.read_pose()[:2] - start[:2])
+        assert 0.6 * clearance < moved <= clearance + 0.05 * MM, (name, push, moved / MM)
+        assert robot.success()
+    # the same push on the plate (3 clearances off the hole) slides the full step
+    start = _press(robot, [0.0, 3 * clearance, 0.0])
+    robot.move(np.array([2 * MM, 0.0, 0.0]))
+    assert abs(robot.read_pose()[0] - start[0] - 2 * MM) < 0.1 * MM
+
+
+def test_gear_yawed_by_half_a_tooth_pitch_does_not_enter(robots):
+    robot, gear = robots["GPGH"], shapes.SHAPES["GPGH"]
+    pitch = 2 * math.pi / gear.teeth
+    pose = _press(robot, [0.0, 0.0, pitch / 2])  # the hole yawed: teeth over the lands
+    assert abs(pose[2]) < 0.2 * MM and not robot.success(), pose / MM
+    pose = _press(robot, [0.0, 0.0, pitch / 4])  # a quarter pitch: still the lands
+    assert abs(pose[2]) < 0.2 * MM and not robot.success(), pose / MM
+    _press(robot, [0.0, 0.0, pitch])  # a whole pitch: every tooth in the next slot
+    assert robot.success()
+
+
+def test_shaft_takes_the_hollow_peg_at_any_yaw(robots):
+    robot = robots["GPCS"]
+    for yaw in (math.pi / 16, math.pi / 8, 0.3):
+        _press(robot, [0.0, 0.0, yaw])
+        assert robot.success(), yaw
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_success_means_centred_and_deep(robots, name):
+    """Scoring without physics (``shapes.inserted``): within the clearance of the axis and
+    at depth; the square hole by axis, the round ones by distance."""
+    robot, clearance = robots[name], _clearance(name)
+    task = np.array([2 * MM, -1 * MM, 0.0])
+    robot.reset(task)
+    deep = -(ENV.success_depth_mm + 1) * MM
+    within = clearance * np.array([math.cos(0.6), math.sin(0.6)])
+    robot.place_tip([*(task[:2] + within), deep])
+    assert robot.success()
+    robot.place_tip([*(task[:2] + 3 * within), deep])  # in the plate (or around the shaft)
+    assert not robot.success()
+    robot.place_tip([task[0], task[1], -1 * MM])  # centred, not deep enough
+    assert not robot.success()
+
+
+def test_scenes_are_built_from_the_shape_data():
+    gear = shapes.GPGH(teeth=6, root_radius_mm=4.5, tip_radius_mm=7.0, tooth_width_mm=2.5)
+    model = mujoco.MjModel.from_xml_string(shapes.scene_xml(ENV, gear))
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(model.ngeom)]
+    assert sum(n.startswith("peg_tooth") for n in names) == 6
+    assert sum(n.startswith("hole_piece") for n in names) == 2 * 6  # a land and a ring piece
+    # every shape moves as the CPSH scene: the same joints, servos, F/T sensors, camera
+    cpsh = mujoco.MjModel.from_xml_string(cpsh_xml(ENV))
+    assert (model.nq, model.nu, model.nsensordata, model.ncam) == (
+        cpsh.nq, cpsh.nu, cpsh.nsensordata, cpsh.ncam)
+    np.testing.assert_allclose(model.body("end_effector").subtreemass,
+                               cpsh.body("end_effector").subtreemass, rtol=1e-6)
+    assert shapes.scene_xml(ENV, "CPSH") == cpsh_xml(ENV)
+    hollow = shapes.scene_model(ENV, shapes.GPCS(bore_sides=8, teeth=5))
+    names = [mujoco.mj_id2name(hollow, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(hollow.ngeom)]
+    assert sorted(n.rstrip("0123456789") for n in names) == sorted(
+        ["hole_floor", "shaft"] + ["peg_ring"] * 8 + ["peg_tooth"] * 5)
+
+
+def test_gear_hole_pieces_tile_the_material():
+    """Sampled points of the square around the gear hole: in exactly one piece, unless in
+    the peg grown by the clearance (the slots and the core's gap), which no piece touches."""
+    gear = shapes.SHAPES["GPGH"]
+    pieces = shapes.gear_hole_pieces(gear)
+    half = (gear.tip_radius_mm + gear.clearance + shapes.GEAR_RING_MM) * MM
+    points = np.random.default_rng(0).uniform(-half, half, (4000, 2))
+
+    def inside(poly, p):  # counter-clockwise convex outline
+        edges = np.roll(poly, -1, axis=0) - poly
+        rel = p[:, None, :] - poly[None]
+        return np.all(edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0] >= 0,
+                      axis=1)
+
+    count = sum(inside(poly, points).astype(int) for poly in pieces)
+    radius = np.linalg.norm(points, axis=1) / MM
+    angle = np.arctan2(points[:, 1], points[:, 0])
+    pitch = 2 * math.pi / gear.teeth
+    rel = (angle + pitch / 2) % pitch - pitch / 2  # angle from the nearest tooth
+    across = np.abs(radius * np.sin(rel))
+    along = radius * np.cos(rel)
+    in_slot = (across <= gear.tooth_width_mm / 2 + gear.clearance) & (
+        along <= gear.tip_radius_mm + gear.clearance)
+    assert np.all(count <= 1)
+    assert np.all(count[in_slot | (radius <= gear.root_radius_mm + gear.clearance)] == 0)
+    # outside the peg's outline grown by the core's gap's corners, everything is material
+    clear = ~in_slot & (radius > (gear.root_radius_mm + gear.clearance)
+                        / math.cos(math.pi / gear.teeth))
+    assert np.all(count[clear] == 1)
+
+
+def test_bad_shapes_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown shape 'hex'"):
+        shapes.shape_named("hex")
+    with pytest.raises(ValueError, match="unknown shape"):
+        SimRobot(ENV, render=False, shape="square")
+    with pytest.raises(ValueError, match="teeth"):
+        shapes.GPGH(teeth=2)
+    with pytest.raises(ValueError, match="no hole material"):
+        shapes.GPGH(teeth=16)
+    with pytest.raises(ValueError, match="clearance must be finite and > 0"):
+        shapes.GPCS(clearance=0.0)
+    with pytest.raises(ValueError, match="tip_radius_mm"):
+        shapes.GPCS(tip_radius_mm=5.0)
+    small = dataclasses.replace(ENV, peg_size_mm=4.0, plate_margin_mm=2.0)  # CPSH's, not a gear's
+    shapes.scene_model(small, "CPSH")
+    with pytest.raises(ValueError, match="plate_margin_mm"):
+        shapes.scene_model(small, "GPGH")
+
+
+def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
+    import json
+
+    import jax
+
+    from mjx_pih.deploy.cli import main, parse_args
+    from mjx_pih.export import export_params
+    from mjx_pih.pearl.config import PearlConfig
+    from mjx_pih.pearl.context import context_size
+    from mjx_pih.pearl.networks import make_networks
+
+    with pytest.raises(SystemExit):  # the camera's detector knows the square hole only
+        parse_args(["export", "--shape", "GPGH"])
+    pearl = PearlConfig()
+    nets = make_networks(pearl.latent_size, ENV.action_size)
+    params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
+                       context_size(ENV.obs_size, ENV.action_size))
+    export_params(params, pearl, ENV, str(tmp_path / "mp"))
+    made = []
+
+    def make_robot(env_config, seed, shape="CPSH"):
+        made.append(shape)
+        return SimRobot(env_config, seed=seed, render=True, shape=shape)
+
+    out = tmp_path / "deploy.json"
+    code = main([str(tmp_path / "mp"), "--shape", "GPCS", "--privileged-m", "--episodes", "1",
+                 "--steps", "3", "--quiet", "--out", str(out)], make_robot=make_robot)
+    assert code == 0 and made == ["GPCS"]
+    summary = json.loads(out.read_text())
+    assert summary["shape"] == "GPCS" and len(summary["per_episode"]) == 1
