@@ -212,3 +212,13 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
     assert code == 0 and made == ["GPCS"]
     summary = json.loads(out.read_text())
     assert summary["shape"] == "GPCS" and len(summary["per_episode"]) == 1
+
+
+def test_capture_benchmark_counts_outcomes():
+    from benchmarks.peg_shapes import capture
+
+    row = capture("GPGH", [0.0, 3.0], directions=2, moves=8)
+    assert [(r["inserted"], r["on_top"], r["neither"]) for r in row["rows"]] == [(2, 0, 0),
+                                                                                 (0, 2, 0)]
+    assert row["all_inserted_up_to_mm"] == 0.0 and row["all_on_top_from_mm"] == 3.0
+    assert row["solver_iterations"] == shapes.SOLVER_ITERATIONS

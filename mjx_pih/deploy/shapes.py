@@ -18,6 +18,14 @@ blocked peg rests at z ≈ 0 and an inserted one has its tip ``success_depth_mm`
 for every shape; the z joint limit at −``hole_depth_mm`` is the hole floor (the plate's
 surface under the shaft for GPCS, which is also its height).
 
+Contacts are the CPSH scene's (solref, solimp, friction), and so is their softness: a peg
+landing on the top sinks ~0.2 mm into it for a step. A many-piece peg over a hole then has
+pieces overlapping the hole's edge by less than that, which the contact resolves sideways,
+towards the hole: the capture range is wider than CPSH's. ``benchmarks.peg_shapes`` measures
+it (0.5 mm clearance, nine directions): every press went in up to 0.6 mm off for CPSH and
+GPGH and 0.7 mm for GPCS, and stayed on top from 1.0 mm (CPSH) and 1.25 mm (GPGH, GPCS); in
+between some pressed pegs slid in.
+
 Needs mujoco and numpy; not jax.
 """
 
