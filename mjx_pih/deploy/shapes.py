@@ -52,7 +52,7 @@ SOLVER_ITERATIONS = 30
 Their pegs and holes are many pieces, so a pressing peg has tens of contacts (CPSH: a few):
 at the config's 8 iterations (6 line-search) the solver did not converge on some, and a peg
 pressed onto the plate was thrown off it (GPGH 6, GPCS 3 of 70 presses at offsets 0.6 to
-3 mm in ten directions); at 30 (15) none was, at 0.9 ms per move on one CPU core."""
+3 mm in ten directions); at 30 (15) none was (the cost of a move: ``benchmarks.peg_shapes``)."""
 LS_ITERATIONS = 15
 """Line-search iterations per solver iteration of the GPGH and GPCS scenes."""
 _PLATE_GEOMS = ("wall_xp", "wall_xn", "wall_yp", "wall_yn")
