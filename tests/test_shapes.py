@@ -222,3 +222,39 @@ def test_capture_benchmark_counts_outcomes():
                                                                                  (0, 2, 0)]
     assert row["all_inserted_up_to_mm"] == 0.0 and row["all_on_top_from_mm"] == 3.0
     assert row["solver_iterations"] == shapes.SOLVER_ITERATIONS
+
+
+@pytest.mark.parametrize("name", ("GPGH", "GPCS"))
+def test_inserted_peg_stays_in_under_random_pushes(robots, name):
+    """Inside the hole (or over the shaft), random sideways pushes never throw the peg out:
+    with the config's 8 solver iterations these many-piece contacts did not converge."""
+    robot, rng = robots[name], np.random.default_rng(3)
+    reach = shapes.SHAPES[name].clearance_mm(ENV) / math.cos(math.pi / 16) + 0.05
+    _press(robot, [0.0, 0.0, 0.0])
+    for _ in range(25):
+        before = robot.read_pose()
+        robot.move(np.array([*rng.uniform(-2, 2, 2), rng.uniform(-0.4, 0.0)]) * MM)
+        after = robot.read_pose()
+        assert np.all(np.abs(after - before) <= 2.05 * MM), (after - before) / MM
+        assert np.linalg.norm(after[:2]) <= reach * MM, after / MM
+        assert robot.success()
+
+
+def test_gear_yaw_servo_aligns_the_teeth():
+    """Orientation variant: a gear hole yawed 10° turns the peg away (the slots allow 4.7°,
+    where a tooth's outer corner meets the slot's flank); yawing the peg by the same angle,
+    in steps of the action bound, lets it in."""
+    config = EnvConfig(variant="orientation")
+    robot = SimRobot(config, seed=0, render=False, shape="GPGH")
+    hole_yaw = math.radians(10.0)
+    robot.reset(np.array([0.0, 0.0, hole_yaw]))
+    for _ in range(8):
+        robot.move(np.array([0.0, 0.0, -2 * MM, 0.0]))
+    assert abs(robot.read_pose()[2]) < 0.2 * MM and not robot.success()
+    step = math.radians(config.max_yaw_step_deg)
+    for _ in range(round(hole_yaw / step)):
+        robot.move(np.array([0.0, 0.0, 0.0, step]))
+    assert abs(robot.read_pose()[3] - hole_yaw) < math.radians(0.5)
+    for _ in range(4):
+        robot.move(np.array([0.0, 0.0, -2 * MM, 0.0]))
+    assert robot.success(), robot.read_pose()
