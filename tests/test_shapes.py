@@ -258,3 +258,18 @@ def test_gear_yaw_servo_aligns_the_teeth():
     for _ in range(4):
         robot.move(np.array([0.0, 0.0, -2 * MM, 0.0]))
     assert robot.success(), robot.read_pose()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_torque_points_to_where_the_peg_rests(robots, name):
+    """Resting three clearances off: a hole's plate carries the peg's side away from the
+    hole (hole at +x: contact under −x, τ_y = −r_x F_z > 0), the shaft its side towards it
+    (τ_y < 0). An F/T encoder learnt on one shape reads the other's torque with its sign
+    flipped."""
+    robot, off = robots[name], 3 * _clearance(name)
+    towards = -1.0 if name == "GPCS" else 1.0
+    for task, axis, sign in (([off, 0.0, 0.0], 4, 1.0), ([-off, 0.0, 0.0], 4, -1.0),
+                             ([0.0, -off, 0.0], 3, 1.0)):
+        _press(robot, task)
+        torque = -robot.data.sensordata[axis]  # noise-free: the sign, not the sensor model
+        assert towards * sign * torque > 0.005, (name, task, torque)

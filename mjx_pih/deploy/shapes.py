@@ -365,16 +365,19 @@ def _gpcs(spec, config: EnvConfig, shape: GPCS, peg_mass: float) -> None:
 
 
 def check_fits(config: EnvConfig, shape: Shape) -> None:
-    """The peg stays over solid plate at every offset the config allows.
+    """The peg stays over solid plate at every offset the config allows (and the gear hole's
+    pieces lie inside the plate).
 
     Raises:
       ValueError: the plate is too small for the shape.
     """
     reach = config.max_offset_mm + shape.outer_radius_mm(config)
+    if isinstance(shape, GPGH):  # the hole's pieces fill a square the walls must surround
+        reach = max(reach, shape.tip_radius_mm + shape.clearance + GEAR_RING_MM)
     if reach > config.plate_half_extent_mm:
-        raise ValueError(f"{shape.name}: the peg reaches {reach:.1f} mm from the estimated "
-                         f"hole at max_offset_mm, beyond the plate "
-                         f"(plate_half_extent_mm {config.plate_half_extent_mm:.1f}); raise "
+        raise ValueError(f"{shape.name} needs {reach:.1f} mm of plate about the hole (its peg "
+                         "at max_offset_mm, or its hole's pieces), more than "
+                         f"plate_half_extent_mm = {config.plate_half_extent_mm:.1f}; raise "
                          "plate_margin_mm")
 
 
