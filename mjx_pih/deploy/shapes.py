@@ -57,13 +57,13 @@ LS_ITERATIONS = 15
 """Line-search iterations per solver iteration of the GPGH and GPCS scenes."""
 _PLATE_GEOMS = ("wall_xp", "wall_xn", "wall_yp", "wall_yn")
 _PEG_RGBA = (0.8, 0.5, 0.2, 1.0)
-_DARK_RGBA = (0.05, 0.05, 0.05, 1.0)
 
 
 def _check_positive(shape, names) -> None:
     for name in names:
         value = getattr(shape, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and value > 0):
             raise ValueError(f"{shape.name}: {name} must be finite and > 0, got {value!r}")
 
 
@@ -259,7 +259,7 @@ def gear_hole_pieces(shape: GPGH) -> list[np.ndarray]:
 
 
 # --- scene --------------------------------------------------------------------------------
-def _add_mesh_geom(spec, body, name, outline, z_low, z_high, **attrs):
+def _add_mesh_geom(spec, body, name, outline, z_low, z_high):
     """A convex prism of the (k, 2) ``outline`` between heights z_low and z_high (metres)."""
     mesh = spec.add_mesh()
     mesh.name = name
@@ -283,8 +283,6 @@ def _add_mesh_geom(spec, body, name, outline, z_low, z_high, **attrs):
     mesh.userfacenormal = np.asarray(face_normals, np.int32).ravel()
     geom = body.add_geom()
     geom.name, geom.type, geom.meshname = name, mujoco.mjtGeom.mjGEOM_MESH, name
-    for key, value in attrs.items():
-        setattr(geom, key, value)
     return geom
 
 
