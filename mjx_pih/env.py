@@ -19,6 +19,7 @@ from mjx_pih import camera as camera_lib
 from mjx_pih import insertion
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env_config import EnvConfig
+from mjx_pih.force_torque import ft_reading, ft_std
 from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes, wrap_square
 from mjx_pih.scene import cpsh_model
 
@@ -44,8 +45,8 @@ class PegInHoleEnv(Env):
         self._peg_half = config.peg_size_mm * MM / 2
         self._hole_half = self._peg_half + config.clearance_mm * MM
         self._depth = config.hole_depth_mm * MM
-        self._ft_noise = np.repeat(np.asarray(config.ft_noise_std, np.float32), 3)
-        self._ft_bias = np.repeat(np.asarray(config.ft_bias_std, np.float32), 3)
+        self._ft_noise = ft_std(config.ft_noise_std)
+        self._ft_bias = ft_std(config.ft_bias_std)
 
     # --- brax Env API -------------------------------------------------------------------
     @property
@@ -168,10 +169,9 @@ class PegInHoleEnv(Env):
             moved = jnp.abs(qpos[:2] - q_before[:2])
         # The z sign needs only the known hole height, so the camera path reuses it.
         camera_axes = camera_motion_to_hole_axes(info["features"], features, moved, axes[2])
-        # MuJoCo's force/torque sensor reads what the end-effector exerts on the peg; report
-        # the environment's wrench on the peg (pressing down reads +z), tared, noisy, biased.
-        wrench = -data.sensordata[:6]
-        ft = wrench + info["ft_bias"] + self._ft_noise * jax.random.normal(key_ft, (6,))
+        # The environment's wrench on the peg, tared, biased, noisy (mjx_pih.force_torque).
+        ft = ft_reading(data.sensordata, info["ft_bias"], jax.random.normal(key_ft, (6,)),
+                        self._ft_noise)
         success = inserted(qpos, task, self.config).astype(jnp.float32)
         step_count = info["step_count"] + 1
         done = jnp.maximum(success, (step_count >= self.config.episode_length).astype(jnp.float32))

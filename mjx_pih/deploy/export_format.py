@@ -30,6 +30,7 @@ import zlib
 import numpy as np
 
 from mjx_pih.env_config import EnvConfig
+from mjx_pih.force_torque import FT_SIZE
 
 # 1: one obs_scale for all dimensions; 2: obs_scale per observation dimension;
 # 3: as 2, with the manifest signed (manifest_sha256).
@@ -44,7 +45,6 @@ VARIANTS = ("OP", "MP", "MR")  # as mjx_pih.pearl.context (which imports jax)
 SENSORS = ("camera", "force")
 # A force export's encoder is the distilled F/T encoder, on c = (o, a, o′, f · force_scale).
 FORCE_SCALE_FIELD = "force_scale"
-FT_SIZE = 6
 MOTION_SOURCES = ("privileged", "camera")  # as mjx_pih.pearl.config
 OBS_SCALINGS = ("per_dim", "uniform")  # as mjx_pih.pearl.config
 MM = 1e-3

@@ -24,7 +24,9 @@ import mujoco
 import numpy as np
 
 from mjx_pih import geometry
+from mjx_pih.deploy.robot import SENSORS, RobotGeometry
 from mjx_pih.env_config import EnvConfig
+from mjx_pih.force_torque import ft_reading, ft_std
 from mjx_pih.insertion import inserted
 from mjx_pih.scene import cpsh_model
 
@@ -50,6 +52,9 @@ class SimRobot:
         self.renderer = (mujoco.Renderer(self.model, cam.image_height, cam.image_width)
                          if render else None)
         self.dims = self.config.action_size
+        # Without a renderer there is no camera: F/T only (``robot.Robot.sensors``).
+        self.sensors = frozenset(SENSORS if render else ("force",))
+        self.geometry = RobotGeometry.from_env_config(self.config)
         self.task = np.zeros(3)
         self.focal = 0.0
         self.reset(np.zeros(3))
@@ -76,8 +81,7 @@ class SimRobot:
         self.data.ctrl[:] = start
         mujoco.mj_forward(self.model, self.data)
         self._draw_camera()
-        sigma_f, sigma_t = self.config.ft_bias_std
-        self.ft_bias = self.rng.normal(0.0, 1.0, 6) * np.repeat([sigma_f, sigma_t], 3)
+        self.ft_bias = ft_std(self.config.ft_bias_std, np.float64) * self.rng.normal(0.0, 1.0, 6)
 
     def _draw_camera(self) -> None:
         cam = self.config.camera
@@ -121,9 +125,10 @@ class SimRobot:
             mujoco.mj_step(self.model, self.data)
 
     def read_wrench(self) -> np.ndarray:
-        sigma_f, sigma_t = self.config.ft_noise_std
-        noise = self.rng.normal(0.0, 1.0, 6) * np.repeat([sigma_f, sigma_t], 3)
-        return -self.data.sensordata[:6].copy() + self.ft_bias + noise
+        """f with the env's sensor model (``mjx_pih.force_torque``): bias per episode, noise
+        per reading."""
+        return ft_reading(self.data.sensordata.copy(), self.ft_bias, self.rng.normal(0.0, 1.0, 6),
+                          ft_std(self.config.ft_noise_std, np.float64))
 
     def grab_image(self) -> np.ndarray:
         if self.renderer is None:
