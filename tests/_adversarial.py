@@ -14,6 +14,7 @@ import numpy as np
 
 from mjx_pih.deploy import cli
 from mjx_pih.deploy import export_format as ef
+from mjx_pih.deploy.robot import SENSORS, RobotGeometry
 
 MISSING = object()  # "delete this key / element"
 HIDDEN = (8, 8)
@@ -91,7 +92,10 @@ def leaf_paths(node, prefix=()) -> list[tuple]:
 class RecordingRobot:
     """A robot that records every call; it starts at the export's start pose."""
 
+    sensors = frozenset(SENSORS)
+
     def __init__(self, env_config, seed: int = 0):
+        self.geometry = RobotGeometry.from_env_config(env_config)
         dims = env_config.action_size
         self.start = np.zeros(dims)
         self.start[2] = env_config.start_height_mm * 1e-3

@@ -221,7 +221,8 @@ def test_deploy_of_what_is_not_an_export(paths, tmp_path, target):
     ((("variant",), "OP"), "reward"), ((("sensor",), "force"), "sensor"),
     ((("train_tasks",), None), "training tasks")], ids=["OP", "force sensor", "no tasks"])
 def test_undeployable_exports(export, tmp_path, edit, word):
-    """Valid exports a robot cannot run (OP needs r; only camera m; --tasks train)."""
+    """Valid exports a robot cannot run (OP needs r; a force label without an F/T encoder;
+    --tasks train without training tasks)."""
     src, manifest = export
     (path, value) = edit
     changed = (mutate(manifest, path, value) if value is not None

@@ -17,6 +17,7 @@ from mjx_pih.deploy.robot import SafeRobot
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.session import (
     check_deployable,
+    check_sensors,
     missed_m_for,
     return_to_start,
     run_trial,
@@ -252,8 +253,11 @@ def test_deploy_refuses_unmeasurable_context(exported):
     manifest = PearlPolicy.load(exported).manifest
     with pytest.raises(ValueError, match="reward"):
         check_deployable({**manifest, "variant": "OP"})
-    with pytest.raises(ValueError, match="force"):
-        check_deployable({**manifest, "sensor": "force"})
+    check_deployable({**manifest, "variant": "OP", "sensor": "force"})  # its context is f
+    ft_only = SimRobot(ENV, seed=0, render=False)  # no camera: camera m cannot be made
+    assert ft_only.sensors == {"force"}
+    with pytest.raises(ValueError, match="eye-in-hand camera"):
+        check_sensors(manifest, ft_only)
 
 
 def test_trial_counts_steps_and_updates(exported, robot):

@@ -1,13 +1,22 @@
-"""mjx-pih-deploy: run an exported agent on the simulated robot with the camera-m pipeline.
+"""mjx-pih-deploy: run an exported agent on a robot (by default the simulated one).
 
   MUJOCO_GL=egl mjx-pih-deploy runs/mp/export --tasks test --episodes 20 --steps 150
 
 Each episode is one adaptation trial on one hole (``train``: the export's training tasks in
-turn; ``test``: fresh uniform draws within ±δ), on classic MuJoCo
-with a rendered eye-in-hand camera; m comes from OpenCV detections in those images and
-forward kinematics, never from the simulator's ground truth. Prints per-step progress and a
+turn; ``test``: fresh uniform draws within ±δ). The default robot is ``SimRobot``, classic
+MuJoCo with a rendered eye-in-hand camera; m comes from OpenCV detections in those images and
+forward kinematics, never from the simulator's ground truth. A force export (MP-Force, an
+F/T encoder distilled by ``mjx_pih.pearl.distill``) runs on the wrist F/T reading alone:
+the simulated robot is then made without a camera. Prints per-step progress and a
 success summary; ``--frames DIR`` saves every frame with the detections drawn; ``--out``
 writes a JSON record.
+
+``--robot module:Class`` drives any implementation of the ``deploy.robot.Robot`` protocol
+instead, made as ``Class(**options)`` from ``--robot-option KEY=VALUE`` (VALUE read as JSON
+where it parses, else as text); its ``geometry`` (peg, hole, camera) and ``sensors`` are used,
+and an export whose sensor it lacks is refused before any move:
+
+  mjx-pih-deploy exports/mp --robot my_lab.ur5:Ur5Robot --robot-option host='"10.0.0.2"'
 
 ``--ood`` runs the OOD latent ascent (``deploy.ood.OODAdapter``) instead, on holes
 ``--ood-radius-mm`` from the estimated hole in random directions, for ``--steps`` cumulative
@@ -20,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import json
 import os
 import sys
@@ -67,8 +77,8 @@ def _ood_setup(args, manifest: dict):
     from mjx_pih.deploy import export_format
     from mjx_pih.ood_config import OODConfig
 
-    if manifest["variant"] == "OP":
-        raise ValueError("--ood needs m in the context (variant MP or MR)")
+    if manifest["variant"] == "OP" or manifest["sensor"] == "force":
+        raise ValueError("--ood needs m in the context (variant MP or MR, sensor camera)")
     fields = {"samples": args.ood_samples, "learning_rate": args.ood_lr,
               "grad_steps": args.ood_grad_steps, "step_budget": args.steps,
               "baseline": args.ood_baseline or None}
@@ -134,6 +144,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--allow-unsigned", action="store_true",
                         help="also run exports of the format before manifests were signed "
                              "(their fields are still checked)")
+    parser.add_argument("--robot", default=None, metavar="MODULE:CLASS",
+                        help="drive this Robot implementation instead of the simulated robot")
+    parser.add_argument("--robot-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="keyword argument of the --robot class (VALUE as JSON, else "
+                             "text); repeatable")
     ood = parser.add_argument_group("OOD latent ascent")
     ood.add_argument("--ood", action="store_true",
                      help="adapt by the OOD latent ascent, on holes --ood-radius-mm away")
@@ -155,21 +170,80 @@ def parse_args(argv=None) -> argparse.Namespace:
         problem = output_dir_problem(args.frames)
         if problem:
             parser.error(f"--frames: {problem}")
+    if args.robot_option and args.robot is None:
+        parser.error("--robot-option needs --robot")
+    try:
+        args.robot_options = robot_options(args.robot_option)
+        if args.robot is not None:
+            _split_robot(args.robot)
+    except ValueError as err:
+        parser.error(str(err))
     return args
 
 
-def default_robot(env_config, seed: int):
-    """The simulated robot with its camera (classic MuJoCo)."""
+def robot_options(items) -> dict:
+    """{KEY: VALUE} of ``KEY=VALUE`` strings, VALUE parsed as JSON where it parses."""
+    options = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--robot-option must be KEY=VALUE with KEY a Python name, got "
+                             f"{item!r}")
+        if key in options:
+            raise ValueError(f"--robot-option {key} is given twice")
+        try:
+            options[key] = json.loads(text)
+        except ValueError:
+            options[key] = text
+    return options
+
+
+def _split_robot(spec: str) -> tuple[str, str]:
+    module, sep, name = spec.partition(":")
+    if not (sep and module and name and all(p.isidentifier() for p in module.split("."))
+            and name.isidentifier()):
+        raise ValueError(f"--robot must be MODULE:CLASS (e.g. my_lab.robot:Ur5), got {spec!r}")
+    return module, name
+
+
+def load_robot(spec: str, options: dict):
+    """``Class(**options)`` of ``spec`` = "module:Class", checked against the ``Robot``
+    protocol; ValueError naming what is wrong (import, construction, missing members)."""
+    from mjx_pih.deploy.robot import missing_members
+
+    module_name, name = _split_robot(spec)
+    try:
+        factory = getattr(importlib.import_module(module_name), name)
+    except ImportError as err:
+        raise ValueError(f"--robot {spec}: cannot import {module_name} ({err})") from None
+    except AttributeError:
+        raise ValueError(f"--robot {spec}: {module_name} has no {name}") from None
+    if not callable(factory):
+        raise ValueError(f"--robot {spec}: {name} is not a class or factory")  # noqa: TRY004
+    try:
+        robot = factory(**options)
+    except (TypeError, ValueError) as err:  # bad options, named by the robot's own check
+        raise ValueError(f"--robot {spec}: {name}(**{options}) failed: {err}") from None
+    missing = missing_members(robot)
+    if missing:
+        raise ValueError(f"--robot {spec}: {name} lacks the Robot protocol's {missing}")
+    return robot
+
+
+def default_robot(env_config, seed: int, camera: bool = True):
+    """The simulated robot (classic MuJoCo), with its camera or (``camera=False``) F/T only."""
     from mjx_pih.deploy.sim_robot import SimRobot
 
-    return SimRobot(env_config, seed=seed)
+    return SimRobot(env_config, seed=seed, render=camera)
 
 
-def main(argv=None, make_robot=default_robot) -> int:
-    """Run the export; ``make_robot(env_config, seed)`` builds the robot (tests pass fakes).
+def main(argv=None, make_robot=None) -> int:
+    """Run the export; ``make_robot(env_config, seed)`` builds the robot (tests pass fakes;
+    None: ``--robot``, else the simulated robot, without a camera for a force export).
 
     Everything a user gives is checked before the robot is made: arguments, output paths,
-    the export (signature, every field, every array) and its task set."""
+    the export (signature, every field, every array) and its task set; the robot's sensors
+    are checked against the export before it is reset or moved."""
     args = parse_args(argv)
     from mjx_pih.deploy import export_format
     from mjx_pih.deploy.ood import OODAdapter
@@ -178,6 +252,7 @@ def main(argv=None, make_robot=default_robot) -> int:
     from mjx_pih.deploy.session import (
         TrialResult,
         check_deployable,
+        check_sensors,
         missed_m_for,
         run_trial,
         setup_from_manifest,
@@ -187,6 +262,10 @@ def main(argv=None, make_robot=default_robot) -> int:
         policy = PearlPolicy.load(args.export_dir, allow_unsigned=args.allow_unsigned)
         check_deployable(policy.manifest)
         manifest = policy.manifest
+        force = manifest["sensor"] == "force"
+        if force and (args.privileged_m or args.frames):
+            raise ValueError("a force export runs on F/T alone: --privileged-m and --frames "
+                             "are for camera-m exports")
         ood_config = None
         if args.ood:  # every OOD setting checked here, before the robot exists
             ood_config, tasks = _ood_setup(args, manifest)
@@ -206,10 +285,20 @@ def main(argv=None, make_robot=default_robot) -> int:
     motion = "privileged" if args.privileged_m else "camera"
     from mjx_pih.deploy import vision
 
-    robot = make_robot(env_config, args.seed)
+    try:
+        if make_robot is not None:
+            robot = make_robot(env_config, args.seed)
+        elif args.robot is not None:
+            robot = load_robot(args.robot, args.robot_options)
+        else:
+            robot = default_robot(env_config, args.seed, camera=not force)
+        check_sensors(manifest, robot)  # before the first reset or move
+        setup = setup_from_manifest(manifest, robot.geometry)
+    except ValueError as err:
+        print(f"mjx-pih-deploy: error: {err}", file=sys.stderr)
+        return 2
     safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
                      manifest["workspace_high"], args.force_limit)
-    setup = setup_from_manifest(manifest)
     if args.frames:
         os.makedirs(args.frames, exist_ok=True)
 
@@ -219,7 +308,12 @@ def main(argv=None, make_robot=default_robot) -> int:
         robot.reset(task)
 
         def on_step(t, info, episode=episode):
-            if not args.quiet:
+            if not args.quiet and force:
+                p, f = info["pose"] / MM, info["wrench"]
+                print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
+                      f"{p[2]:+6.2f}) mm  F ({f[0]:+5.2f}, {f[1]:+5.2f}, {f[2]:+5.2f}) N"
+                      f"{'  INSERTED' if info['success'] else ''}", flush=True)
+            elif not args.quiet:
                 p = info["pose"] / MM
                 print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
                       f"{p[2]:+6.2f}) mm  m {info['m'] / MM:+5.2f} mm  "
@@ -241,14 +335,16 @@ def main(argv=None, make_robot=default_robot) -> int:
                                adapter=adapter)
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
-            result, stop = TrialResult(False, args.steps, 0, 0.0, 0.0, 0.0), str(err)
+            result = TrialResult(False, args.steps, 0, None if force else 0.0, 0.0, 0.0)
+            stop = str(err)
             print(f"  SAFETY STOP: {err}", flush=True)
         results.append(result)
         stops.append(stop)
         mean_paths.append(None if adapter is None else np.asarray(adapter.mean_path).tolist())
         print(f"episode {episode + 1}/{args.episodes}: hole ({task[0] / MM:+.2f}, "
               f"{task[1] / MM:+.2f}) mm  {'success' if result.success else 'FAILED'} after "
-              f"{result.steps} steps, hole seen in {result.detected:.0%} of moves", flush=True)
+              f"{result.steps} steps"
+              + ("" if force else f", hole seen in {result.detected:.0%} of moves"), flush=True)
     wall = time.perf_counter() - t_start
     success = np.array([r.success for r in results])
     steps = np.array([r.steps for r in results])
@@ -256,15 +352,19 @@ def main(argv=None, make_robot=default_robot) -> int:
     summary = {
         "export_dir": os.path.abspath(args.export_dir),
         "export_signed": export_format.is_signed(manifest),
-        "variant": manifest["variant"], "tasks": args.tasks, "episodes": args.episodes,
+        "variant": manifest["variant"], "sensor": manifest["sensor"],
+        "robot": args.robot or f"{type(robot).__module__}:{type(robot).__name__}",
+        "robot_sensors": sorted(robot.sensors),
+        "robot_geometry": dataclasses.asdict(robot.geometry),
+        "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
-        "motion": motion,
-        "missed_m": missed,
+        "motion": "F/T" if force else motion,
+        "missed_m": None if force else missed,
         "ood": (None if ood_config is None else
                 {"radius_mm": args.ood_radius_mm, **dataclasses.asdict(ood_config)}),
         "success_rate": float(success.mean()),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
-        "detected_fraction": float(np.mean([r.detected for r in results])),
+        "detected_fraction": None if force else float(np.mean([r.detected for r in results])),
         "safety_stops": sum(s is not None for s in stops),
         "runner_ms_per_step": 1e3 * sum(r.runner_s for r in results) / total_steps,
         "vision_ms_per_frame": 1e3 * sum(r.vision_s for r in results) / total_steps,
@@ -277,8 +377,10 @@ def main(argv=None, make_robot=default_robot) -> int:
                                                  strict=True)],
     }
     print(f"success {success.sum()}/{len(success)} ({success.mean():.0%}) within {args.steps} "
-          f"steps on {args.tasks} tasks; runner {summary['runner_ms_per_step']:.3f} ms/step, "
-          f"detection {summary['vision_ms_per_frame']:.1f} ms/frame; {wall:.0f} s")
+          f"steps on {args.tasks} tasks{' with F/T only' if force else ''}; runner "
+          f"{summary['runner_ms_per_step']:.3f} ms/step"
+          + ("" if force else f", detection {summary['vision_ms_per_frame']:.1f} ms/frame")
+          + f"; {wall:.0f} s")
     if summary["m_agreement"]:
         summed = summary["m_agreement"]["all"]["summed_m"]
         seen = summed["detected"]["steps"]

@@ -150,6 +150,9 @@ class OODAdapter:
                  seed: int = 0, sample_actions: bool = True):
         if explore_steps < 1:
             raise ValueError(f"explore_steps must be >= 1, got {explore_steps}")
+        if policy.sensor == "force":  # L_OOD is built on m
+            raise ValueError("the OOD latent ascent needs m in the context; a force export's "
+                             "context is the F/T reading f")
         self.policy, self.config, self.explore_steps = policy, config, int(explore_steps)
         self.sample_actions = sample_actions
         self.rng = np.random.default_rng(seed)

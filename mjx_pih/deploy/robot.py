@@ -1,19 +1,102 @@
-"""The robot protocol the runner drives, and the always-on safety layer around it (numpy only)."""
+"""The robot protocol the runner drives, the geometry a robot supplies, and the always-on
+safety layer around it (numpy only)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Protocol
 
 import numpy as np
+
+SENSORS = ("camera", "force")  # what a robot can provide for the context: images, wrist F/T
+# What ``mjx-pih-deploy`` uses of a robot (``--robot module:Class`` is checked for these).
+PROTOCOL_MEMBERS = ("geometry", "sensors", "reset", "read_pose", "move", "read_wrench",
+                    "grab_image", "stop")
 
 
 class SafetyStop(RuntimeError):
     """The robot was stopped: a bad command, a force over the limit, or leaving the workspace."""
 
 
+@dataclasses.dataclass(frozen=True)
+class RobotGeometry:
+    """The peg, hole and camera a session must know of a robot (mm), as data: the defaults
+    are this project's CPSH scene (``from_env_config(EnvConfig())``).
+
+    A square peg tip and a square hole. The camera values are what the image detector
+    (``vision.detector_for``) needs; none of them calibrates the camera."""
+
+    peg_size_mm: float = 10.0
+    """Side of the peg's square tip."""
+    hole_size_mm: float = 11.0
+    """Side of the hole's square opening (> peg_size_mm)."""
+    hole_depth_mm: float = 10.0
+    """Hole floor below its top surface: the hole point the z sign of m refers to."""
+    success_depth_mm: float = 5.0
+    """Tip this far below the hole's top surface counts as inserted (< hole_depth_mm)."""
+    tip_depth_mm: float = 130.0
+    """Height of the camera above the peg tip (scales the hole-side guess with tip height)."""
+    tip_beyond_edge: float = 0.5
+    """The tip centre's pixel lies this many edge lengths beyond the midpoint of the peg
+    outline's lowest edge, towards the peg: 0.5 when the tip is seen square-on (camera high
+    above it), less when the camera sits close behind the peg and sees the tip foreshortened."""
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if (isinstance(value, bool) or not isinstance(value, (int, float))
+                    or not math.isfinite(value) or value <= 0):
+                raise ValueError(f"RobotGeometry.{field.name} must be a finite number > 0, "
+                                 f"got {value!r}")
+        if not self.hole_size_mm > self.peg_size_mm:
+            raise ValueError(f"RobotGeometry.hole_size_mm={self.hole_size_mm} must exceed "
+                             f"peg_size_mm={self.peg_size_mm} (the peg must fit the hole)")
+        if not self.success_depth_mm < self.hole_depth_mm:
+            raise ValueError(f"RobotGeometry.success_depth_mm={self.success_depth_mm} must be "
+                             f"below hole_depth_mm={self.hole_depth_mm}")
+        if not self.tip_beyond_edge <= 1.0:
+            raise ValueError(f"RobotGeometry.tip_beyond_edge must be in (0, 1] edge lengths, "
+                             f"got {self.tip_beyond_edge}")
+
+    @classmethod
+    def from_env_config(cls, env) -> RobotGeometry:
+        """The geometry of the simulated scene of an ``EnvConfig``."""
+        return cls(peg_size_mm=env.peg_size_mm,
+                   hole_size_mm=env.peg_size_mm + 2 * env.clearance_mm,
+                   hole_depth_mm=env.hole_depth_mm, success_depth_mm=env.success_depth_mm,
+                   tip_depth_mm=env.camera.mount_offset_mm[2])
+
+
+def sensors_of(robot) -> frozenset[str]:
+    """The robot's ``sensors``, checked to be a set of known names (``SENSORS``)."""
+    sensors = getattr(robot, "sensors", None)
+    if isinstance(sensors, str) or not isinstance(sensors, (set, frozenset, tuple, list)):
+        raise ValueError(f"robot {type(robot).__name__} must declare its sensors as a set of "  # noqa: TRY004
+                         f"{SENSORS}, got {sensors!r}")
+    unknown = sorted(set(sensors) - set(SENSORS))
+    if unknown:
+        raise ValueError(f"robot {type(robot).__name__} declares unknown sensors {unknown}; "
+                         f"known: {SENSORS}")
+    return frozenset(sensors)
+
+
+def missing_members(robot) -> list[str]:
+    """The ``Robot`` protocol members ``robot`` lacks (empty: it can be driven)."""
+    return [name for name in PROTOCOL_MEMBERS if not hasattr(robot, name)]
+
+
 class Robot(Protocol):
-    """What the runner needs of a robot: forward kinematics, motion, wrist F/T, a camera."""
+    """What the runner needs of a robot: its geometry and sensors, forward kinematics,
+    motion, wrist F/T, a camera (``grab_image`` may raise where ``sensors`` lacks it)."""
+
+    geometry: RobotGeometry
+    sensors: frozenset[str]  # of SENSORS: what this robot provides for the context
+
+    def reset(self, task: np.ndarray) -> None:
+        """Ready the next trial with the peg at its start pose above the estimated hole. A
+        simulated robot puts its (unknown) hole at ``task`` = (dx, dy, dθ), metres and
+        radians; a real one gets the hole the operator is asked to set and may ignore it."""
 
     def read_pose(self) -> np.ndarray:
         """Peg tip (x, y, z[, yaw]) relative to the estimated hole, metres / radians."""
@@ -85,6 +168,7 @@ class SafeRobot:
             raise ValueError(f"force_limit must be finite and > 0 N, got {force_limit!r}")
         self.force_limit = limit
         self.aim_low, self.aim_high = self.low + margin, self.high - margin
+        self.wrench: np.ndarray | None = None  # the reading after the last move (checked)
 
     def _halt(self, message: str):
         self.robot.stop()
@@ -130,4 +214,5 @@ class SafeRobot:
         force = float(np.linalg.norm(wrench[:3]))
         if not force <= self.force_limit:
             self._halt(f"force {force:.1f} N above the limit {self.force_limit:.1f} N")
+        self.wrench = wrench  # one reading per move: the F/T context uses the checked one
         return delta

@@ -102,7 +102,13 @@ class PearlPolicy:
                                  f"{export_format.FT_SIZE}), got shape {signal.shape}")
             signal = signal * self.force_scale
         else:
-            signal = np.asarray(signal, np.float64)[..., None] * self.signal_scale
+            signal = np.asarray(signal, np.float64)
+            if signal.shape != np.shape(obs)[:-1]:  # e.g. an F/T reading given to an m export
+                raise ValueError(f"this export's signal is one number per transition (sensor "
+                                 f"{self.sensor!r}: r or m), got shape {signal.shape} for "
+                                 f"observations of shape {np.shape(obs)}; an F/T reading "
+                                 "needs a force export")
+            signal = signal[..., None] * self.signal_scale
         return np.concatenate([np.asarray(obs) * self.obs_scale, np.asarray(action),
                                np.asarray(next_obs) * self.obs_scale, signal], axis=-1)
 

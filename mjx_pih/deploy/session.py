@@ -6,6 +6,12 @@ up, then across, in safe steps that do not enter the context). The posterior is 
 after every step (single-transition) or after every trajectory (trajectory-based) by
 ``runner.Adapter``. Success is measured, as on a real robot, from forward kinematics: the peg
 tip at least ``success_depth`` below the hole's top surface.
+
+The export's sensor says what the context holds: camera m (each step's image features and
+forward kinematics) or, for a force export, the wrist F/T reading f after each move — then
+no image is taken and nothing but f, the pose and the action enters the context. A robot that
+does not provide the sensor is refused before any move (``check_sensors``). The hole depth,
+success depth and the detector's geometry come from the robot (``robot.geometry``).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import numpy as np
 from mjx_pih.deploy import export_format, vision
 from mjx_pih.deploy.camera_m import camera_motion_terms
 from mjx_pih.deploy.m_agreement import MotionAgreement
-from mjx_pih.deploy.robot import SafeRobot, SafetyStop
+from mjx_pih.deploy.robot import RobotGeometry, SafeRobot, SafetyStop, sensors_of
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
 
 MM = 1e-3
@@ -29,7 +35,7 @@ class TrialResult(NamedTuple):
     success: bool
     steps: int  # cumulative adaptation steps until success (or max_steps)
     posterior_updates: int
-    detected: float  # fraction of steps whose camera m had both detections
+    detected: float | None  # fraction of steps whose camera m had both detections (None: F/T)
     runner_s: float  # time in encoder + posterior + policy, summed
     vision_s: float  # time in image detection, summed
     # camera m against privileged m, every step (simulated robots only; else None)
@@ -44,25 +50,41 @@ class TrialSetup(NamedTuple):
     yaw_scale: float | None
 
 
-def setup_from_manifest(manifest: dict) -> TrialSetup:
-    """The trial geometry of a (validated) manifest's env_config, its defaults filled in."""
+def setup_from_manifest(manifest: dict, geometry: RobotGeometry | None = None) -> TrialSetup:
+    """The trial of a (validated) manifest on a robot of ``geometry`` (None: the scene the
+    agent was trained in): episode length and start pose from the manifest, the hole depth
+    (the z sign of m) and the success depth from the robot."""
     env = export_format.env_config_from(manifest["env_config"])
+    geometry = geometry or RobotGeometry.from_env_config(env)
     dims = int(manifest["action_size"])
     start = np.zeros(dims)
     start[2] = env.start_height_mm * MM
-    return TrialSetup(int(manifest["episode_length"]), env.success_depth_mm * MM,
-                      -env.hole_depth_mm * MM, start,
+    return TrialSetup(int(manifest["episode_length"]), geometry.success_depth_mm * MM,
+                      -geometry.hole_depth_mm * MM, start,
                       env.yaw_motion_scale if dims == 4 else None)
 
 
 def check_deployable(manifest: dict) -> None:
     """Refuse exports whose context needs what a robot cannot measure."""
-    if manifest["variant"] == "OP":
+    if manifest["variant"] == "OP" and manifest["sensor"] != "force":
         raise ValueError("variant OP puts the reward r in its context; r needs the true hole "
                          "position, which a robot does not have — deploy MP or MR")
-    if manifest["sensor"] != "camera":
-        raise ValueError(f"sensor {manifest['sensor']!r}: only the camera-m pipeline is "
-                         "implemented on robots so far")
+
+
+SENSOR_NEEDS = {"camera": "the eye-in-hand camera (camera m)", "force": "the wrist F/T sensor"}
+
+
+def check_sensors(manifest: dict, robot) -> None:
+    """Refuse a robot that does not provide what the export's context is built from.
+
+    Raises:
+      ValueError naming the export's sensor and the robot's ``sensors``."""
+    sensor = manifest["sensor"]
+    provided = sensors_of(robot)
+    if sensor not in provided:
+        raise ValueError(f"this export's context needs {SENSOR_NEEDS[sensor]} (manifest "
+                         f"sensor {sensor!r}), but robot {type(robot).__name__} provides only "
+                         f"{sorted(provided) or 'nothing'}")
 
 
 def missed_m_for(manifest: dict) -> str:
@@ -103,6 +125,10 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
     ``runner.Adapter`` in ``mode``, or another object with its ``act`` / ``observe`` /
     ``updates`` (the OOD latent ascent, ``deploy.ood.OODAdapter``).
 
+    A force export (``policy.sensor == "force"``) runs on F/T alone: each move's checked
+    wrench (``SafeRobot.wrench``) is f; no image is grabbed, no m computed, and ``motion``
+    and ``missed`` do not apply.
+
     ``motion="privileged"`` (simulated robots only, for diagnosis) feeds the agent m from the
     robot's true hole instead of camera m; detections are still made and counted. On a robot
     with ``privileged_motion_terms`` both m are computed every step and compared
@@ -111,26 +137,37 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
     ``missed`` says what camera m does when a feature was missed in either image: ``"zero"``
     writes 0 for its horizontal terms (as the training camera model does), ``"skip"`` keeps
     the transition out of the context (a privileged-m agent never saw such zeros); ``"auto"``
-    picks by the export (``missed_m_for``)."""
+    picks by the export (``missed_m_for``).
+
+    Raises:
+      ValueError for a bad ``motion`` or ``missed``, or a robot without the export's sensor
+      (before any move)."""
     robot = safe.robot
-    if missed == "auto":
-        missed = missed_m_for(policy.manifest)
-    if missed not in ("zero", "skip"):
-        raise ValueError(f"missed must be 'auto', 'zero' or 'skip', got {missed!r}")
+    check_sensors(policy.manifest, robot)
     if motion not in ("camera", "privileged"):
         raise ValueError(f"motion must be 'camera' or 'privileged', got {motion!r}")
+    if missed not in ("auto", "zero", "skip"):
+        raise ValueError(f"missed must be 'auto', 'zero' or 'skip', got {missed!r}")
+    if adapter is None:
+        adapter = Adapter(policy, mode, seed=seed)
+    if policy.sensor == "force":
+        if motion == "privileged":
+            raise ValueError("privileged m is for m exports; a force export's context is the "
+                             "F/T reading f")
+        return _force_trial(adapter, safe, setup, max_steps, on_step)
+    if missed == "auto":
+        missed = missed_m_for(policy.manifest)
     simulated = hasattr(robot, "privileged_motion_terms")  # ground truth, for diagnosis
     if motion == "privileged" and not simulated:
         raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
-    if adapter is None:
-        adapter = Adapter(policy, mode, seed=seed)
+    detector = vision.detector_for(robot.geometry)
     agreement = MotionAgreement() if simulated else None
     runner_s = vision_s = 0.0
     detected = 0
     pose = safe.pose()
     image = robot.grab_image()
     t0 = time.perf_counter()
-    det = vision.detect(image, pose[2])
+    det = vision.detect(image, pose[2], detector)
     vision_s += time.perf_counter() - t0
     in_episode = 0
     for t in range(max_steps):
@@ -141,7 +178,7 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         nxt = safe.pose()
         image = robot.grab_image()
         t0 = time.perf_counter()
-        det_next = vision.detect(image, nxt[2])
+        det_next = vision.detect(image, nxt[2], detector)
         vision_s += time.perf_counter() - t0
         both = det.valid and det_next.valid
         terms = camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
@@ -171,6 +208,38 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
             return_to_start(safe, setup.start)
             in_episode = 0
             pose = safe.pose()
-            det = vision.detect(robot.grab_image(), pose[2])
+            det = vision.detect(robot.grab_image(), pose[2], detector)
     return TrialResult(False, max_steps, adapter.updates, detected / max_steps, runner_s,
                        vision_s, agreement)
+
+
+def _force_trial(adapter, safe: SafeRobot, setup: TrialSetup, max_steps: int,
+                 on_step) -> TrialResult:
+    """``run_trial`` of a force export: the context is (o, a, o′, f), f the wrench read
+    after each move (the one the safety layer checked), as the env's ``force_torque``."""
+    runner_s = 0.0
+    pose = safe.pose()
+    in_episode = 0
+    for t in range(max_steps):
+        t0 = time.perf_counter()
+        action = adapter.act(pose)
+        runner_s += time.perf_counter() - t0
+        safe.command(action)
+        nxt = safe.pose()
+        wrench = safe.wrench
+        in_episode += 1
+        success = bool(nxt[2] <= -setup.success_depth)
+        ended = success or in_episode >= setup.episode_length
+        t0 = time.perf_counter()
+        adapter.observe(pose, action, nxt, wrench, ended)
+        runner_s += time.perf_counter() - t0
+        if on_step is not None:
+            on_step(t, {"pose": nxt, "action": action, "wrench": wrench, "success": success})
+        if success:
+            return TrialResult(True, t + 1, adapter.updates, None, runner_s, 0.0)
+        pose = nxt
+        if in_episode >= setup.episode_length and t + 1 < max_steps:
+            return_to_start(safe, setup.start)
+            in_episode = 0
+            pose = safe.pose()
+    return TrialResult(False, max_steps, adapter.updates, None, runner_s, 0.0)

@@ -3,8 +3,9 @@
 What is found, from colour and shape alone:
 
 * **peg**: the orange silhouette. Its lowest edge is the tip's front edge (the camera sits
-  behind the peg and looks at the tip); the tip centre lies half an edge length beyond that
-  edge's midpoint, since the tip is square. The peg is rigid with the camera, so this pixel
+  behind the peg and looks at the tip); the tip centre lies ``tip_beyond_edge`` edge lengths
+  beyond that edge's midpoint: half of one when the square tip is seen square-on, less when
+  it is foreshortened (a camera close behind the peg). The peg is rigid with the camera, so this pixel
   barely moves; it is found in every frame all the same.
 * **hole**: the dark opening in the bright plate. Its rim is the dark region's outline where
   it borders the plate (outline next to the peg is occlusion, not rim). Each rim pixel's
@@ -14,8 +15,10 @@ What is found, from colour and shape alone:
   The hole is detected while rim pixels of both edge directions are visible;
   ``Detection.hole_edges`` says which directions were (``benchmarks.camera_coverage``).
 
-Only the *signs* of changes of |hole − peg| per image axis are used downstream, so none of
-this needs a calibrated camera.
+The ratio hole side / peg side, the camera's height above the tip and the tip rule are the
+robot's geometry (``detector_for(robot.geometry)``), not constants of one scene. Only the
+*signs* of changes of |hole − peg| per image axis are used downstream, so none of this needs
+a calibrated camera.
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ class DetectorConfig(NamedTuple):
     occlusion_margin_px: int = 3  # outline this close to the peg is occlusion, not rim
     min_rim_pixels: int = 6  # per edge direction
     hole_over_peg: float = 1.1  # hole side / peg side (11 mm / 10 mm for 0.5 mm clearance)
-    nominal_tip_depth: float = 0.13  # camera → tip distance, m (only scales the side guess)
+    nominal_tip_depth: float = 0.13  # camera height above the tip, m (scales the side guess)
+    tip_beyond_edge: float = 0.5  # tip centre beyond the lowest edge's midpoint, edge lengths
 
 
 def _masks(image: np.ndarray, config: DetectorConfig):
@@ -91,7 +95,7 @@ def _outline(mask: np.ndarray):
     return points[keep] + 0.5, normals[keep] / norm[keep]
 
 
-def _peg_feature(peg: np.ndarray):
+def _peg_feature(peg: np.ndarray, config: DetectorConfig):
     """Tip-centre pixel, front-edge angle and edge length from the peg silhouette."""
     points, normals = _outline(peg)
     if len(points) < 8:
@@ -109,7 +113,7 @@ def _peg_feature(peg: np.ndarray):
     length = along.max() - along.min() + 1.0
     mid = ((along.max() + along.min()) / 2) * np.array([du, dv]) + (edge @ up).mean() * up
     mid = mid - 0.5 * up
-    return mid + up * length / 2, float(np.arctan2(dv, du)), float(length)
+    return mid + up * length * config.tip_beyond_edge, float(np.arctan2(dv, du)), float(length)
 
 
 def _principal_direction(points):
@@ -118,6 +122,15 @@ def _principal_direction(points):
 
 
 DEFAULT_DETECTOR = DetectorConfig()
+MM = 1e-3
+
+
+def detector_for(geometry, base: DetectorConfig = DEFAULT_DETECTOR) -> DetectorConfig:
+    """``base`` (colours, thresholds) with a robot's geometry (``robot.RobotGeometry``):
+    its hole / peg side ratio, camera height above the tip and tip rule."""
+    return base._replace(hole_over_peg=geometry.hole_size_mm / geometry.peg_size_mm,
+                         nominal_tip_depth=geometry.tip_depth_mm * MM,
+                         tip_beyond_edge=geometry.tip_beyond_edge)
 
 
 def detect(image: np.ndarray, tip_height: float = 0.0,
@@ -126,7 +139,7 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     hole's top surface, used only to scale the hole-side guess when one edge is hidden."""
     peg, dark = _masks(image, config)
     empty = Detection(np.zeros(2), np.zeros(2), 0.0, 0.0, False, np.zeros((0, 2)))
-    found = _peg_feature(peg)
+    found = _peg_feature(peg, config)
     if found is None:
         return empty
     peg_px, peg_angle, peg_edge = found
