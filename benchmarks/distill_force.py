@@ -19,6 +19,18 @@ The GPU run (all budgets, 10 distillation holes, 64 / 64 evaluation holes, 8 tri
       --figure benchmarks/results/distill_force_gpu.png \\
       --export-out benchmarks/results/exports/mp_force_h100/seed0
 
+and, to deploy MP-Force on the simulated robot with F/T only (``mjx-pih-deploy``; the CPU
+run of benchmarks/results/archive/distill_force_cpu/deploy_sim_cpu_mp_force_4000.json):
+
+  python -m benchmarks.distill_force \\
+      --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
+      --budgets 4000 --tasks 10 --steps 3000 --lr 1e-3 --eval-tasks 2 --trials 2 \\
+      --modes single --export-out runs/mp_force_cpu/seed0 \\
+      --floor-export-out runs/mp_force_cpu/floor \\
+      --out benchmarks/results/archive/distill_force_cpu/distill_force_cpu_for_deploy.json
+  python -m benchmarks.deploy_sim runs/mp_force_cpu/seed0 --episodes 60 \\
+      --out benchmarks/results/archive/distill_force_cpu/deploy_sim_cpu_mp_force_4000.json
+
 (a budget is a whole number of env sets: holes × (1 prior + 1 posterior episode) × 50 steps,
 1,000 samples with 10 holes). The CPU run of benchmarks/results/archive/distill_force_cpu/distill_force_cpu.json:
 
@@ -117,10 +129,16 @@ def run(args) -> dict:
     teacher = rates(params, "motion", jax.random.fold_in(key, 0))
     print(f"teacher (m): {teacher} ({time.perf_counter() - t0:.0f} s)", flush=True)
     # Reference: the F/T encoder before any distillation (what the policy does on its z).
-    untrained = rates(with_force_encoder(params, init_student(
-        jax.random.fold_in(key, 1), encoder, env.observation_size, env.action_size)),
-        "force", jax.random.fold_in(key, 2))
+    floor = with_force_encoder(params, init_student(
+        jax.random.fold_in(key, 1), encoder, env.observation_size, env.action_size))
+    untrained = rates(floor, "force", jax.random.fold_in(key, 2))
     print(f"untrained F/T encoder: {untrained}", flush=True)
+    if args.floor_export_out:  # the same floor on a robot (mjx-pih-deploy)
+        export_params(floor, pearl, env_config, args.floor_export_out, sensor="force",
+                      train_tasks=agent_tasks,
+                      extra={"source_export": os.path.abspath(args.export),
+                             "distill_samples": 0})
+        print(f"exported the undistilled F/T agent to {args.floor_export_out}")
     rows = []
     for config in configs:
         t0 = time.perf_counter()
@@ -221,6 +239,8 @@ def main(argv=None) -> int:
     parser.add_argument("--figure", default=None, help="PNG of success against samples")
     parser.add_argument("--export-out", default=None,
                         help="write the last budget's agent as a force export here")
+    parser.add_argument("--floor-export-out", default=None,
+                        help="write the undistilled F/T agent (the floor) as a force export")
     args = parser.parse_args(argv)
     if not os.path.isdir(args.export):
         parser.error(f"no export directory {args.export}")
