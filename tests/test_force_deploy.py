@@ -282,3 +282,17 @@ def test_deploy_cli_runs_a_distilled_force_export(distilled_export, tmp_path):
     assert summary["detected_fraction"] is None and summary["m_agreement"] is None
     assert len(summary["per_episode"]) == 2 and summary["safety_stops"] == 0
     assert all(1 <= e["steps"] <= 12 for e in summary["per_episode"])
+
+
+def test_cli_runs_a_force_export_on_another_robot(exports, tmp_path):
+    """--robot: the independently written robot's own F/T drives the force export."""
+    out = tmp_path / "deploy.json"
+    rc = cli.main([exports[0], "--robot", "_square_robot:SquareRobot", "--robot-option",
+                   "peg_mm=8", "--robot-option", "hole_mm=9", "--episodes", "2", "--steps",
+                   "5", "--quiet", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads(out.read_text())
+    assert summary["sensor"] == "force" and summary["robot"] == "_square_robot:SquareRobot"
+    assert summary["robot_geometry"]["peg_size_mm"] == 8
+    assert len(summary["per_episode"]) == 2 and summary["safety_stops"] == 0
+    assert all(1 <= e["steps"] <= 5 for e in summary["per_episode"])
