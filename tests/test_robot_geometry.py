@@ -3,6 +3,7 @@ and the trial, and ``mjx-pih-deploy --robot module:Class`` drives an independent
 robot (``_square_robot``: other peg and hole sizes, its own servo, camera and F/T)."""
 
 import json
+import sys
 
 import jax
 import numpy as np
@@ -150,3 +151,14 @@ def test_cli_refuses_bad_robot_arguments(camera_export, capsys, args, word):
         cli.main([camera_export, *args])
     assert exit_info.value.code == 2
     assert word in capsys.readouterr().err
+
+
+def test_robot_module_is_found_in_the_working_directory(tmp_path, monkeypatch):
+    """As a console script the working directory is not on the path; --robot looks there."""
+    (tmp_path / "lab_robot_here.py").write_text(
+        "from _square_robot import SquareRobot\n\n\n"
+        "class LabRobot(SquareRobot):\n    pass\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    robot = cli.load_robot("lab_robot_here:LabRobot", {"peg_mm": 7.0})
+    assert robot.geometry.peg_size_mm == 7.0

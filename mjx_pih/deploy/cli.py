@@ -12,7 +12,7 @@ success summary; ``--frames DIR`` saves every frame with the detections drawn; `
 writes a JSON record.
 
 ``--robot module:Class`` drives any implementation of the ``deploy.robot.Robot`` protocol
-instead, made as ``Class(**options)`` from ``--robot-option KEY=VALUE`` (VALUE read as JSON
+instead (the module found on the Python path or in the working directory), made as ``Class(**options)`` from ``--robot-option KEY=VALUE`` (VALUE read as JSON
 where it parses, else as text); its ``geometry`` (peg, hole, camera) and ``sensors`` are used,
 and an export whose sensor it lacks is refused before any move:
 
@@ -212,6 +212,10 @@ def load_robot(spec: str, options: dict):
     from mjx_pih.deploy.robot import missing_members
 
     module_name, name = _split_robot(spec)
+    # As a console script the working directory is not on the path; a lab's robot module
+    # usually lives there.
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())
     try:
         factory = getattr(importlib.import_module(module_name), name)
     except ImportError as err:
