@@ -193,14 +193,17 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
     from mjx_pih.pearl.context import context_size
     from mjx_pih.pearl.networks import make_networks
 
-    with pytest.raises(SystemExit):  # the camera's detector knows the square hole only
-        parse_args(["export", "--shape", "GPGH"])
+    with pytest.raises(SystemExit):  # a robot of one's own brings its own peg and hole
+        parse_args(["export", "--shape", "GPGH", "--robot", "lab.robot:Arm"])
     pearl = PearlConfig()
     nets = make_networks(pearl.latent_size, ENV.action_size)
     params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
                        context_size(ENV.obs_size, ENV.action_size))
     export_params(params, pearl, ENV, str(tmp_path / "mp"))
     made = []
+    # the camera's detector knows the square hole only: refused before any robot is made
+    assert main([str(tmp_path / "mp"), "--shape", "GPGH", "--quiet"],
+                make_robot=lambda *a: made.append(a)) == 2 and made == []
 
     def make_robot(env_config, seed, shape="CPSH"):
         made.append(shape)
