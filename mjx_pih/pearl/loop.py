@@ -1,10 +1,17 @@
-"""Host-side training loop (not jitted): runs the jitted iteration, evaluates, logs, checkpoints.
+"""The host loop (not jitted): runs the jitted iteration, evaluates, logs, checkpoints.
+
+``run`` trains a batch of instances on a leading axis — seeds × variants or seeds ×
+hyperparameter points, one compile (``jax.vmap``) — or one instance without that axis, and
+keeps per instance the best snapshot by an ``Evaluator`` (``single_transition``,
+``paper_selection``, or the caller's). ``train`` is ``run`` with a run dir and the basic
+evaluation: what ``mjx-pih-train`` calls. The benchmarks call ``run`` too.
 
 Run directory layout::
 
     run_dir/config.json       the PearlConfig and EnvConfig of the run
     run_dir/config_overrides.json   resumes that changed the config (``override_config``)
-    run_dir/metrics.csv       one row per iteration (training + adaptation metrics)
+    run_dir/metrics.csv       one row per iteration (training + adaptation metrics); a
+                              batch's: one per iteration and instance (column ``instance``)
     run_dir/tb/               TensorBoard events (if tensorboardX is installed)
     run_dir/checkpoints/N/    orbax checkpoints (atomic: written to a temp dir, then renamed),
                               each with ``checksums.json``: the sha256 of every file in it
@@ -30,14 +37,15 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
+import functools
 import hashlib
 import json
-import math
 import os
 import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -46,9 +54,19 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from mjx_pih import tasks as tasks_lib
+from mjx_pih.evaluation import make_paper_test
 from mjx_pih.pearl.adaptation import adapt
-from mjx_pih.pearl.config import PearlConfig
-from mjx_pih.pearl.train import TrainingState, make_trainer, place, task_mesh
+from mjx_pih.pearl.config import VARIANTS, PearlConfig
+from mjx_pih.pearl.context import variant_code
+from mjx_pih.pearl.networks import sample_action
+from mjx_pih.pearl.train import (
+    Trainer,
+    TrainingState,
+    make_trainer,
+    place,
+    stack_hypers,
+    task_mesh,
+)
 
 
 class Snapshot(NamedTuple):
@@ -62,6 +80,10 @@ class Snapshot(NamedTuple):
 def _snapshot(state) -> dict[str, Any]:
     """A state's Snapshot fields, as the dict orbax saves and restores."""
     return Snapshot(state.params, state.env_steps, state.grad_steps)._asdict()
+
+
+def _snapshot_of(state) -> Snapshot:
+    return Snapshot(state.params, state.env_steps, state.grad_steps)
 
 
 def _best_dir(run_dir: str) -> str:
@@ -85,10 +107,13 @@ CHECKSUMS = "checksums.json"
 RESUMABLE_FIELDS = ("pearl.iterations",)
 
 
-def run_record(config, env_config) -> dict[str, Any]:
-    """The config.json content of a run: its PearlConfig and env config, as JSON values."""
-    return json.loads(json.dumps({"pearl": dataclasses.asdict(config),
-                                  "env": dataclasses.asdict(env_config)}))
+def run_record(config, env_config, batch: dict | None = None) -> dict[str, Any]:
+    """The config.json content of a run: its PearlConfig and env config (and a batch's
+    seeds and groups), as JSON values."""
+    record = {"pearl": dataclasses.asdict(config), "env": dataclasses.asdict(env_config)}
+    if batch is not None:
+        record["batch"] = batch
+    return json.loads(json.dumps(record))
 
 
 def _flat(tree, prefix=""):
@@ -160,7 +185,7 @@ def _metrics_problem(path: str) -> str | None:
 
 
 def check_run_dir(run_dir: str, config, env_config, resume: bool = False,
-                  override_config: bool = False) -> list[str]:
+                  override_config: bool = False, batch: dict | None = None) -> list[str]:
     """Host-side checks of ``run_dir`` for a run, before anything is written.
 
     Args:
@@ -169,6 +194,7 @@ def check_run_dir(run_dir: str, config, env_config, resume: bool = False,
       env_config: the env's config (``env.config``).
       resume: continue the run in ``run_dir`` (there must be a checkpoint).
       override_config: accept a config that differs from the run's ``config.json``.
+      batch: a batch run's seeds and groups (``run``), compared like the config.
 
     Returns:
       The config differences ``override_config`` accepted ('name: run X, given Y').
@@ -196,15 +222,16 @@ def check_run_dir(run_dir: str, config, env_config, resume: bool = False,
         try:
             with open(config_path) as f:
                 stored = json.load(f)
-            if not isinstance(stored, dict) or set(stored) != {"pearl", "env"}:
-                raise ValueError("expected an object with keys 'pearl' and 'env'")
+            if not isinstance(stored, dict) or not ({"pearl", "env"} <= set(stored) <= {
+                    "pearl", "env", "batch"}):
+                raise ValueError("expected an object with keys 'pearl', 'env' (and 'batch')")
         except (OSError, UnicodeDecodeError, ValueError) as err:
             if not override_config:
                 raise RunDirError(f"{config_path} is unreadable ({err}); pass "
                                   "override_config (--override-config) to replace it") from None
             differences = [f"config.json: unreadable ({err})"]
         else:
-            differences = config_differences(stored, run_record(config, env_config))
+            differences = config_differences(stored, run_record(config, env_config, batch))
             if differences and not override_config:
                 raise RunDirError(
                     f"the config differs from the run's {config_path} in "
@@ -391,7 +418,7 @@ class LoopOptions:
     checkpoint_every: int = 5
     """Save a checkpoint every this many iterations (and after the last)."""
     eval_every: int = 1
-    """Evaluate adaptation every this many iterations (and after the last)."""
+    """Evaluate every this many iterations (and after the last; 0: only after the last)."""
     eval_steps: int = 100
     """Cumulative adaptation steps of the basic evaluation (single-transition)."""
     eval_trials: int = 2
@@ -403,22 +430,484 @@ class LoopOptions:
     progress: bool = True
     """Print a progress line per iteration."""
     max_train_s: float | None = None
-    """Stop after the iteration that passes this many seconds of the loop (compile included),
-    with a checkpoint, so ``--resume`` continues where the cap stopped it."""
+    """Stop after the iteration that passes this many training seconds (the iterations' own
+    time: compile, evaluation and checkpoint writes excluded), evaluated and with a
+    checkpoint, so ``--resume`` continues where the cap stopped it."""
     fault_at_iteration: int | None = None
     """Testing only: poison the params with NaN after this iteration."""
 
 
-def _finite(tree) -> bool:
-    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree)
-               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
+def _finite(tree) -> jax.Array:
+    """True if every floating leaf of ``tree`` is finite (jitted: no host sync per leaf)."""
+    flags = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+             if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return jnp.all(jnp.stack(flags)) if flags else jnp.asarray(True)
 
 
-def _evaluate(trainer, params, tasks, key, options):
-    """Success within eval_steps of single-transition adaptation, and the trials' mean return."""
-    result = adapt(trainer, params, tasks, key, options.eval_steps, "single",
-                   options.eval_trials)
-    return jnp.mean(result.first_success <= options.eval_steps), jnp.mean(result.returns)
+class Evaluator(NamedTuple):
+    """How ``run`` evaluates its instances, and which value keeps each one's best snapshot."""
+
+    evaluate: Callable[[Any, int, bool], dict[str, Any] | None]
+    """(params, iteration, last) -> values for the metrics row (per instance on a batch's
+    leading axis), or None for no evaluation at this iteration."""
+    select: str
+    """The value whose highest (ties: the earlier) chooses an instance's best snapshot."""
+
+
+class BestSnapshot:
+    """Per instance, the Snapshot (or any pytree) of the evaluation with the highest score.
+
+    Ties keep the earlier snapshot. ``instances`` None: one instance, no leading axis.
+    """
+
+    def __init__(self, tree, instances: int | None):
+        self.tree = tree
+        shape = () if instances is None else (instances,)
+        self.score = np.full(shape, -np.inf)  # any score beats none (returns are < 0)
+        self.iteration = np.zeros(shape, dtype=int)
+
+    @property
+    def params(self):
+        return self.tree.params if isinstance(self.tree, Snapshot) else self.tree
+
+    def offer(self, tree, score, iteration: int) -> bool:
+        """Keep ``tree`` for the instances whose ``score`` beats theirs; True if any did."""
+        better = np.asarray(score) > self.score
+        if not better.any():
+            return False
+        self.score = np.where(better, score, self.score)
+        self.iteration = np.where(better, iteration, self.iteration)
+        mask = jnp.asarray(better)
+        self.tree = jax.tree.map(
+            lambda new, old: jnp.where(mask.reshape(mask.shape + (1,) * (new.ndim - mask.ndim)),
+                                       new, old), tree, self.tree)
+        return True
+
+
+class Progress(NamedTuple):
+    """What ``run`` tells its progress callback after every iteration."""
+
+    iteration: int
+    total: int
+    start: int  # the iteration this process began at (a resume's checkpoint)
+    train_s: float  # training seconds so far in this process (compile and evaluation excluded)
+    elapsed_s: float  # wall seconds since the loop began (everything included)
+    env_steps_per_s: float  # of this iteration, per instance
+    compile_s: float  # the iteration's compile (0 if nothing was left to train)
+    eval_s: float  # evaluation seconds so far in this process
+    row: dict[str, Any]  # this iteration's metrics (and evaluation, if one ran)
+
+
+class RunResult(NamedTuple):
+    """What ``run`` returns (cf. brax's ``train``: policy factory, params, metrics)."""
+
+    make_policy: Callable
+    """params -> policy(obs, z, key, deterministic=False) -> action (one instance's params)."""
+    trainer: Trainer
+    state: TrainingState
+    """The final state; a leading axis of instances (group-major) for a batch."""
+    best: BestSnapshot | None
+    """Per instance the best Snapshot by the evaluator's ``select`` (None without one)."""
+    rows: list[dict[str, Any]]
+    """One row per iteration of the run (a resume's earlier ones included)."""
+    names: list[str]
+    """The groups' names (variants, sweep points, or the config's variant)."""
+    done: int
+    train_s: float
+    compile_s: float
+    eval_s: float
+
+    @property
+    def params(self):
+        return self.state.params
+
+
+def instance_groups(config: PearlConfig, seeds: int, variants=None, points=None):
+    """Names, variant codes and ``Hyper``s of a batch's instances: groups × seeds,
+    group-major. Plain seeds: codes and hypers None (the config's, the variant static);
+    variants or points: traced codes (the points' all ``config.variant``)."""
+    if variants is not None and points is not None:
+        raise ValueError("pass variants or points, not both")
+    if variants is not None:
+        unknown = [v for v in variants if v not in VARIANTS]
+        if unknown or not variants:
+            raise ValueError(f"variants must be some of {list(VARIANTS)}, got {variants}")
+        codes = jnp.repeat(jnp.asarray([variant_code(v) for v in variants]), seeds)
+        return list(variants), codes, None
+    if points is not None:
+        hypers = jax.tree.map(lambda x: jnp.repeat(x, seeds, axis=0), stack_hypers(points))
+        codes = jnp.full((len(points) * seeds,), variant_code(config.variant))
+        return [point_name(p) for p in points], codes, hypers
+    return [config.variant], None, None
+
+
+def batch_of(config: PearlConfig, seeds: int | None, variants=None, points=None):
+    """What config.json records of a batch (its seeds and group names; None: one instance)."""
+    if seeds is None:
+        return None
+    names = (list(variants) if variants is not None else
+             [point_name(p) for p in points] if points is not None else [config.variant])
+    return {"seeds": seeds, "groups": names}
+
+
+SWEEPABLE = ("kl_weight", "context_mix")
+"""The PearlConfig fields a batch's points may vary (``train.Hyper``'s: traced)."""
+
+
+def point_name(point: PearlConfig) -> str:
+    """A sweep point's name: its swept values, e.g. ``kl_weight=0.01,context_mix=0.5:0:0.5``."""
+    parts = []
+    for field in SWEEPABLE:
+        value = getattr(point, field)
+        text = ":".join(f"{x:.3g}" for x in value) if field == "context_mix" else f"{value:g}"
+        parts.append(f"{field}={text}")
+    return ",".join(parts)
+
+
+def seed_keys(config: PearlConfig, seeds: int, groups: int = 1) -> jax.Array:
+    """The init keys of a batch: ``seeds`` split from ``config.seed``, the same for each
+    group, so every group's instances equal separate runs of that group."""
+    return jnp.tile(jax.random.split(jax.random.PRNGKey(config.seed), seeds), (groups, 1))
+
+
+def policy_factory(trainer: Trainer) -> Callable:
+    """brax-style ``make_policy``: params -> policy(obs, z, key, deterministic) -> action."""
+    def make_policy(params):
+        def policy(obs, z, key, deterministic=False):
+            mean, log_std = trainer.networks.policy.apply(params["policy"],
+                                                          obs * trainer.scales["obs"], z)
+            return jnp.tanh(mean) if deterministic else sample_action(key, mean, log_std)[0]
+        return policy
+    return make_policy
+
+
+def single_transition(train_tasks, test_tasks, steps: int = 100, trials: int = 2,
+                      seed: int = 0) -> Callable[[Trainer, int | None], Evaluator]:
+    """The basic evaluation: success within ``steps`` of single-transition adaptation and the
+    trials' mean return on the training and test tasks (keys from ``seed + 10_000`` and the
+    iteration); the best snapshot by training-task success. For ``run``'s ``evaluator``."""
+    eval_key = jax.random.PRNGKey(seed + 10_000)
+
+    def build(trainer: Trainer, instances: int | None) -> Evaluator:
+        def one(params, tasks, key):
+            result = adapt(trainer, params, tasks, key, steps, "single", trials)
+            return jnp.mean(result.first_success <= steps), jnp.mean(result.returns)
+
+        batched = instances is not None
+        fn = jax.jit(jax.vmap(one, in_axes=(0, None, None)) if batched else one)
+        sets = (("train", jnp.asarray(train_tasks)), ("test", jnp.asarray(test_tasks)))
+
+        def evaluate(params, iteration, last):
+            k = jax.random.fold_in(eval_key, iteration)
+            values = {}
+            for name, tasks in sets:
+                success, ret = jax.device_get(fn(params, tasks, k))
+                values[f"{name}_success"] = np.asarray(success) if batched else float(success)
+                values[f"{name}_return"] = np.asarray(ret) if batched else float(ret)
+            return values
+
+        return Evaluator(evaluate, "train_success")
+
+    return build
+
+
+def paper_selection(train_tasks, seeds: int, groups: int = 1, codes=None, trials: int = 10,
+                    trajectories: int = 10, seed: int = 0) -> Callable[[Trainer, int | None], Evaluator]:
+    """The paper's test (``evaluation.paper_test``) of a batch on the TRAINING tasks: values
+    ``paper_return`` and ``paper_success`` per instance, the best by the average return.
+    Keys from ``seed + 20_000`` and the iteration, each group's the same; ``codes``: the
+    instances' variant codes (None: the config's variant)."""
+    def build(trainer: Trainer, instances: int | None) -> Evaluator:
+        if instances != groups * seeds:
+            raise ValueError(f"paper_selection of {groups} group(s) x {seeds} seeds, the run "
+                             f"has {instances} instances")
+        test = make_paper_test(trainer, train_tasks, trials, trajectories)
+        run_codes = (jnp.full((groups * seeds,), variant_code(trainer.config.variant))
+                     if codes is None else codes)
+
+        def evaluate(params, iteration, last):
+            k = jnp.tile(jax.random.split(jax.random.fold_in(
+                jax.random.PRNGKey(seed + 20_000), iteration), seeds), (groups, 1))
+            result = jax.device_get(test(params, k, run_codes))
+            return {"paper_return": np.asarray(result.average_return).mean(1),
+                    "paper_success": np.asarray(result.success).mean(1)}
+
+        return Evaluator(evaluate, "paper_return")
+
+    return build
+
+
+def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, points=None,
+        keys=None, train_tasks=None, evaluator: Callable[[Trainer, int | None], Evaluator] | None = None,
+        options: LoopOptions | None = None, run_dir: str | None = None, resume: bool = False,
+        override_config: bool = False,
+        progress: Callable[[Progress], None] | None = None,
+        shard_tasks: bool = True) -> RunResult:
+    """Meta-train a batch of PEARL instances in one compile: the one host loop.
+
+    Args:
+      env: the task-as-data env (``PegInHoleEnv`` or the point-goal probe).
+      config: the PearlConfig (``iterations``: where the run ends).
+      seeds: instances per group on a leading axis (``jax.vmap``); None: one instance and
+        no axis (the state as ``make_trainer``'s ``init`` gives it).
+      variants: train these variants' seeds together (traced variant codes); the instances
+        are variant-major: ``variants[k]``'s seeds are ``k·seeds … (k+1)·seeds − 1``.
+      points: configs differing in ``train.Hyper``'s fields, trained together likewise.
+      keys: init keys ((instances, 2), or one key without ``seeds``); default
+        ``seed_keys`` (batch) or ``PRNGKey(config.seed)``.
+      train_tasks: (num_train_tasks, 3); default ``config.training_tasks``.
+      evaluator: trainer -> Evaluator (``single_transition``, ``paper_selection``, your
+        own); it runs every ``options.eval_every`` iterations (0: never) and after the last
+        (the time cap's stop included), and keeps each instance's best snapshot.
+      options: checkpoints, evaluation period, time cap (``LoopOptions``).
+      run_dir: where checkpoints, metrics.csv and the best snapshot go (None: nothing
+        written, nothing resumable).
+      resume: continue the run in ``run_dir`` from its newest verified checkpoint.
+      override_config: accept a config that differs from the run dir's.
+      progress: called after every iteration with a ``Progress`` (default: a printed line
+        when ``options.progress``).
+      shard_tasks: with several local devices, shard one instance's tasks over them.
+
+    Returns:
+      A RunResult.
+
+    Raises:
+      ValueError: a bad batch (variants and points together, unknown variants, seeds < 1).
+      TrainingDiverged: a loss or parameter became non-finite (names the iteration, the
+        instances and the newest verified checkpoint).
+      FileExistsError, RunDirError, CheckpointError: see ``check_run_dir`` and ``train``.
+    """
+    options = options or LoopOptions()
+    if seeds is not None and (not isinstance(seeds, int) or seeds < 1):
+        raise ValueError(f"seeds must be an integer >= 1 or None, got {seeds!r}")
+    if seeds is None and (variants is not None or points is not None):
+        raise ValueError("variants and points train on a batch axis: pass seeds")
+    batched = seeds is not None
+    names, codes, hypers = (instance_groups(config, seeds, variants, points) if batched
+                            else ([config.variant], None, None))
+    instances = len(names) * seeds if batched else None
+    batch_record = batch_of(config, seeds, variants, points)
+    if train_tasks is None:
+        train_tasks = config.training_tasks(env.config)
+    differences = []
+    if run_dir is not None:
+        differences = check_run_dir(run_dir, config, env.config, resume, override_config,
+                                    batch=batch_record)
+    elif resume:
+        raise RunDirError("resume needs a run dir")
+    # Several local devices: one instance's tasks (envs and buffers) are sharded over them.
+    mesh = (task_mesh() if shard_tasks and not batched and jax.local_device_count() > 1
+            else None)
+    trainer = make_trainer(env, config, train_tasks, mesh=mesh)
+    if batched:
+        keys = seed_keys(config, seeds, len(names)) if keys is None else jnp.asarray(keys)
+        if keys.shape != (instances, 2):
+            raise ValueError(f"keys must have shape ({instances}, 2), got {keys.shape}")
+        state = jax.jit(jax.vmap(trainer.init))(keys)
+        step = jax.jit(jax.vmap(trainer.iteration))
+        finite = jax.jit(jax.vmap(_finite))
+    else:
+        state = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed) if keys is None else keys)
+        step = jax.jit(trainer.iteration)
+        finite = jax.jit(_finite)
+    say = functools.partial(_log, options)
+    if mesh is not None:
+        state = place(state, mesh)
+        say(f"sharding {config.num_train_tasks} tasks over {mesh.size} devices")
+    ev = evaluator(trainer, instances) if evaluator is not None else None
+
+    start, rows, best_intact = 0, [], True
+    ckpt_dir = best_dir = None
+    if run_dir is not None:
+        ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
+        best_dir = _best_dir(run_dir)
+        if resume:
+            start, state, best_intact = _resume(run_dir, ckpt_dir, best_dir, state, options)
+        # The run dir is this run's (checked above) and the restore worked: now write.
+        os.makedirs(run_dir, exist_ok=True)
+        if differences:
+            _record_override(run_dir, differences, resume)
+        config_path = os.path.join(run_dir, "config.json")
+        with open(config_path + ".tmp", "w") as f:  # a kill leaves the old record or the new
+            json.dump(run_record(config, env.config, batch_record), f, indent=2)
+        os.replace(config_path + ".tmp", config_path)
+        rows = _untable(_read_rows(run_dir, upto=start), instances)
+    best = BestSnapshot(_snapshot_of(state), instances) if ev is not None else None
+    saver = best_saver = None
+    if run_dir is not None:
+        saver, best_saver = _Sealer(ckpt_dir, options.max_to_keep), _Sealer(best_dir, 1)
+        # A best snapshot from past the resumed checkpoint belongs to the lost part of the run.
+        for s in best_saver.manager.all_steps():
+            if s > start:
+                best_saver.manager.delete(s)
+        if best is not None and best_intact and best_saver.manager.all_steps():
+            _restore_best(best, best_saver.manager, rows, ev.select)
+    writer = _tensorboard(run_dir) if run_dir is not None else None
+    progress = progress or (lambda p: say(_progress(p)))
+
+    args = (state,) if codes is None and hypers is None else (state, codes, hypers)
+    compile_s = 0.0
+    if start < config.iterations:
+        say("compiling the training iteration ...")
+        t0 = time.perf_counter()
+        compiled = step.lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        say(f"compiled in {compile_s:.1f} s")
+    t_loop = time.perf_counter()
+    train_s = eval_s = 0.0
+    done = start
+    try:
+        for i in range(start, config.iterations):
+            t0 = time.perf_counter()
+            new_state, metrics = compiled(state, *args[1:])
+            metrics = jax.device_get(metrics)
+            if options.fault_at_iteration is not None and i + 1 == options.fault_at_iteration:
+                new_state = new_state._replace(params=jax.tree.map(
+                    lambda x: x * jnp.nan, new_state.params))
+            ok = np.asarray(finite(new_state.params)) & np.all(
+                [np.isfinite(np.asarray(v)) for v in metrics.values()], axis=0)
+            if not np.all(ok):
+                _diverged(i + 1, ok, saver, best_saver, ckpt_dir)
+            state, done = new_state, i + 1
+            iteration_s = time.perf_counter() - t0
+            train_s += iteration_s
+            row = {"iteration": done, "env_steps": _first(state.env_steps),
+                   "grad_steps": _first(state.grad_steps), "iteration_s": iteration_s,
+                   **{k: (np.asarray(v) if batched else float(v)) for k, v in metrics.items()}}
+            capped = options.max_train_s is not None and train_s > options.max_train_s
+            last = done == config.iterations or capped
+            if ev is not None and ((options.eval_every and done % options.eval_every == 0)
+                                   or last):
+                t_eval = time.perf_counter()
+                values = ev.evaluate(state.params, done, last)
+                eval_s += time.perf_counter() - t_eval
+                if values:
+                    row.update(values)
+                    if best.offer(_snapshot_of(state), values[ev.select], done) and best_saver:
+                        best_saver.save(done, best.tree._asdict())
+            rows.append(row)
+            if run_dir is not None:
+                _write_rows(run_dir, _table(rows, instances))
+                if writer is not None:
+                    for name, value in row.items():
+                        writer.add_scalar(name, float(np.mean(value)), done)
+                    writer.flush()
+                if done % options.checkpoint_every == 0 or last:
+                    saver.save(done, state)
+                saver.poll()
+                best_saver.poll()
+            previous = rows[-2]["env_steps"] if len(rows) > 1 else 0
+            progress(Progress(done, config.iterations, start, train_s,
+                              time.perf_counter() - t_loop,
+                              (row["env_steps"] - previous) / max(iteration_s, 1e-9),
+                              compile_s, eval_s, row))
+            if capped:
+                say(f"stopped after iteration {done}: the {options.max_train_s:.0f} s time "
+                    "cap" + ("; resume continues from its checkpoint" if run_dir else ""),
+                    force=True)
+                break
+    finally:
+        for sealer in (saver, best_saver):
+            if sealer is not None:
+                sealer.close()
+        if writer is not None:
+            writer.close()
+    jax.block_until_ready(state)
+    return RunResult(policy_factory(trainer), trainer, state, best, rows, names, done,
+                     train_s, compile_s, eval_s)
+
+
+def _first(x) -> int:
+    """A step count of the state (the same for every instance of a batch)."""
+    return int(np.asarray(x).reshape(-1)[0])
+
+
+def _diverged(iteration, ok, saver, best_saver, ckpt_dir):
+    """Seal the pending saves and raise TrainingDiverged naming what is kept."""
+    for sealer in (saver, best_saver):
+        if sealer is not None:
+            sealer.seal()
+    which = "" if np.ndim(ok) == 0 else (
+        f" (instance{'s' if np.sum(~ok) > 1 else ''} "
+        f"{', '.join(str(i) for i in np.flatnonzero(~ok))})")
+    if ckpt_dir is None:
+        kept = "no run dir: nothing was kept"
+    else:
+        good = _newest_verified(ckpt_dir)
+        kept = (f"the last verified checkpoint (iteration {good}) is kept in {ckpt_dir}; "
+                "resume from it with --resume after fixing the cause" if good is not None
+                else f"no verified checkpoint was written to {ckpt_dir}")
+    raise TrainingDiverged(f"non-finite loss or parameters at iteration {iteration}"
+                           f"{which}; {kept}")
+
+
+def _resume(run_dir, ckpt_dir, best_dir, state, options):
+    """The newest verified checkpoint restored onto ``state``'s structure, failed ones and
+    damaged best snapshots set aside. Returns (start, state, best snapshot intact)."""
+    start, state, skipped = _restore_verified(ckpt_dir, state)
+    if skipped:
+        moved = _set_aside(run_dir, ckpt_dir, skipped)
+        _log(options, f"skipped {_skipped_note(skipped)}; moved to {', '.join(moved)}",
+             force=True)
+    _log(options, f"resumed from iteration {start} in {ckpt_dir}", force=bool(skipped))
+    best_steps = _steps(best_dir)
+    bad = [(s, r) for s in best_steps if s <= start and not _legacy(best_dir, best_steps)
+           and (r := verify_checkpoint(os.path.join(best_dir, str(s))))]
+    if bad:
+        moved = _set_aside(run_dir, best_dir, bad)
+        _log(options, "best snapshot " + "; ".join(f"{s} {r}" for s, r in bad) +
+             f"; moved to {', '.join(moved)}; the next evaluation chooses anew", force=True)
+    return start, state, not bad
+
+
+def _restore_best(best: BestSnapshot, manager, rows, select: str) -> None:
+    """Load the kept best snapshot into ``best``, its scores from the metrics rows."""
+    step = max(manager.all_steps())
+    try:
+        best.tree = Snapshot(**manager.restore(step, args=ocp.args.StandardRestore(
+            best.tree._asdict())))
+    except Exception as err:  # noqa: BLE001 -- any orbax failure: the next evaluation chooses
+        print(f"note: the best snapshot {step} does not restore ({type(err).__name__}); "
+              "the next evaluation chooses anew", file=sys.stderr)
+        return
+    scored = [(r["iteration"], np.asarray(r[select], float)) for r in rows if select in r]
+    for iteration, score in scored:  # the first of equals, as during the run
+        better = np.nan_to_num(score, nan=-np.inf) > best.score
+        best.score = np.where(better, score, best.score)
+        best.iteration = np.where(better, int(iteration), best.iteration)
+
+
+def _table(rows, instances):
+    """Per-iteration rows as metrics.csv rows: one per (iteration, instance) for a batch."""
+    if instances is None:
+        return rows
+    out = []
+    for r in rows:
+        for i in range(instances):
+            out.append({"iteration": r["iteration"], "instance": i,
+                        **{k: (v[i] if np.ndim(v) else v) for k, v in r.items()
+                           if k != "iteration"}})
+    return out
+
+
+def _untable(rows, instances):
+    """metrics.csv rows back as per-iteration rows (a batch's values per instance)."""
+    if instances is None:
+        return rows
+    grouped: dict[float, list] = {}
+    for r in rows:
+        grouped.setdefault(r["iteration"], []).append(r)
+    out = []
+    for iteration, group in sorted(grouped.items()):
+        group = sorted(group, key=lambda r: r["instance"])
+        row = {"iteration": iteration}
+        for k in group[0]:
+            if k in ("iteration", "instance"):
+                continue
+            values = np.asarray([g[k] for g in group])
+            row[k] = values[0] if k in ("env_steps", "grad_steps", "iteration_s") else values
+        out.append(row)
+    return out
 
 
 def default_task_sets(env, config: PearlConfig, num_test_tasks: int):
@@ -429,9 +918,12 @@ def default_task_sets(env, config: PearlConfig, num_test_tasks: int):
 
 def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
           options: LoopOptions | None = None, train_tasks=None,
-          test_tasks=None, override_config: bool = False) -> dict[str, Any]:
-    """Meta-train PEARL on ``env``; returns the final metrics row.
+          test_tasks=None, override_config: bool = False,
+          seeds: int | None = None) -> dict[str, Any]:
+    """Meta-train PEARL on ``env`` into ``run_dir``; returns the final metrics row.
 
+    ``run`` with the basic evaluation (``single_transition``): one instance, or with
+    ``seeds`` that many on a batch axis (the row's values then per instance).
     ``train_tasks`` / ``test_tasks`` default to the peg-in-hole sets (``default_task_sets``).
     ``run_dir`` is checked first (``check_run_dir``); a resume continues from the newest
     checkpoint that passes verification, and says which it skipped and why.
@@ -444,119 +936,17 @@ def train(env, config: PearlConfig, run_dir: str, resume: bool = False,
       CheckpointError: ``resume`` and no checkpoint verifies and restores.
     """
     options = options or LoopOptions()
-    differences = check_run_dir(run_dir, config, env.config, resume, override_config)
-    ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
-    best_dir = _best_dir(run_dir)
-
+    check_run_dir(run_dir, config, env.config, resume, override_config,  # before task sets
+                  batch=batch_of(config, seeds))
     if train_tasks is None or test_tasks is None:
         train_tasks, test_tasks = default_task_sets(env, config, options.num_test_tasks)
     test_tasks = jnp.asarray(tasks_lib.check_batch(env.config, test_tasks))
-    # Several local devices: tasks (envs and buffers) are sharded over them.
-    mesh = task_mesh() if jax.local_device_count() > 1 else None
-    trainer = make_trainer(env, config, train_tasks, mesh=mesh)
-    init = jax.jit(trainer.init)
-    iteration = jax.jit(trainer.iteration)
-    evaluate = jax.jit(lambda p, t, k: _evaluate(trainer, p, t, k, options))
-
-    state = init(jax.random.PRNGKey(config.seed))
-    if mesh is not None:
-        state = place(state, mesh)
-        _log(options, f"sharding {config.num_train_tasks} tasks over {mesh.size} devices")
-    start, best_intact = 0, True
-    if resume:
-        start, state, skipped = _restore_verified(ckpt_dir, state)
-        if skipped:
-            moved = _set_aside(run_dir, ckpt_dir, skipped)
-            _log(options, f"skipped {_skipped_note(skipped)}; moved to {', '.join(moved)}",
-                 force=True)
-        _log(options, f"resumed from iteration {start} in {ckpt_dir}", force=bool(skipped))
-        best_steps = _steps(best_dir)
-        bad = [(s, r) for s in best_steps if s <= start and not _legacy(best_dir, best_steps)
-               and (r := verify_checkpoint(os.path.join(best_dir, str(s))))]
-        if bad:
-            moved = _set_aside(run_dir, best_dir, bad)
-            _log(options, "best snapshot " + "; ".join(f"{s} {r}" for s, r in bad) +
-                 f"; moved to {', '.join(moved)}; the next evaluation chooses anew", force=True)
-            best_intact = False
-    # The run dir is this run's (checked above) and the restore worked: now write.
-    os.makedirs(run_dir, exist_ok=True)
-    if differences:
-        _record_override(run_dir, differences, resume)
-    config_path = os.path.join(run_dir, "config.json")
-    with open(config_path + ".tmp", "w") as f:  # a kill leaves the old record or the new
-        json.dump(run_record(config, env.config), f, indent=2)
-    os.replace(config_path + ".tmp", config_path)
-
-    saver, best_saver = _Sealer(ckpt_dir, options.max_to_keep), _Sealer(best_dir, 1)
-    best_manager = best_saver.manager
-    rows = _read_rows(run_dir, upto=start)
-    # A best snapshot from past the resumed checkpoint belongs to the lost part of the run.
-    for step in best_manager.all_steps():
-        if step > start:
-            best_manager.delete(step)
-    best_success = max((r["train_success"] for r in rows
-                        if math.isfinite(r.get("train_success", math.nan))),
-                       default=-1.0) if best_manager.all_steps() and best_intact else -1.0
-    writer = _tensorboard(run_dir)
-    eval_key = jax.random.PRNGKey(config.seed + 10_000)
-    row: dict[str, Any] = rows[-1] if rows else {}
-    t_start = time.perf_counter()
-    previous_env_steps = int(state.env_steps)
-    if start < config.iterations:
-        _log(options, "compiling the training iteration (the first one takes longest) ...")
-    for i in range(start, config.iterations):
-        t0 = time.perf_counter()
-        new_state, metrics = iteration(state)
-        metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-        if options.fault_at_iteration is not None and i + 1 == options.fault_at_iteration:
-            new_state = new_state._replace(params=jax.tree.map(
-                lambda x: x * jnp.nan, new_state.params))
-        if not (all(math.isfinite(v) for v in metrics.values()) and _finite(new_state.params)):
-            saver.seal()
-            best_saver.seal()
-            good = _newest_verified(ckpt_dir)
-            kept = (f"the last verified checkpoint (iteration {good}) is kept in {ckpt_dir}; "
-                    "resume from it with --resume after fixing the cause" if good is not None
-                    else f"no verified checkpoint was written to {ckpt_dir}")
-            raise TrainingDiverged(f"non-finite loss or parameters at iteration {i + 1}; "
-                                   f"{kept}")
-        state = new_state
-        step = i + 1
-        row = {"iteration": step, "env_steps": int(state.env_steps),
-               "grad_steps": int(state.grad_steps), "iteration_s": time.perf_counter() - t0,
-               **metrics}
-        if step % options.eval_every == 0 or step == config.iterations:
-            k = jax.random.fold_in(eval_key, step)
-            for name, tasks in (("train", jnp.asarray(train_tasks)), ("test", test_tasks)):
-                success, ret = evaluate(state.params, tasks, k)
-                row[f"{name}_success"], row[f"{name}_return"] = float(success), float(ret)
-            if row["train_success"] > best_success:
-                best_success = row["train_success"]
-                best_saver.save(step, _snapshot(state))
-        rows.append(row)
-        _write_rows(run_dir, rows)
-        if writer is not None:
-            for name, value in row.items():
-                writer.add_scalar(name, value, step)
-            writer.flush()
-        capped = (options.max_train_s is not None
-                  and time.perf_counter() - t_start > options.max_train_s)
-        if step % options.checkpoint_every == 0 or step == config.iterations or capped:
-            saver.save(step, state)
-        saver.poll()
-        best_saver.poll()
-        _log(options, _progress(step, config.iterations, row, time.perf_counter() - t_start,
-                                step - start, row["env_steps"] - previous_env_steps))
-        previous_env_steps = row["env_steps"]
-        if capped:
-            _log(options, f"stopped after iteration {step}: the {options.max_train_s:.0f} s "
-                          "time cap; --resume continues from its checkpoint")
-            break
-    saver.close()
-    best_saver.close()
-    if writer is not None:
-        writer.close()
-    return row
+    result = run(env, config, seeds=seeds, train_tasks=train_tasks, options=options,
+                 run_dir=run_dir,
+                 resume=resume, override_config=override_config,
+                 evaluator=single_transition(train_tasks, test_tasks, options.eval_steps,
+                                             options.eval_trials, config.seed))
+    return result.rows[-1] if result.rows else {}
 
 
 def _record_override(run_dir: str, differences: list[str], resume: bool) -> None:
@@ -583,9 +973,21 @@ def _record_override(run_dir: str, differences: list[str], resume: bool) -> None
     os.replace(path + ".tmp", path)
 
 
+def run_batch(run_dir: str) -> dict | None:
+    """A batch run's seeds and groups from its config.json (None: one instance)."""
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            return json.load(f).get("batch")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
-                   step: int | None = None, best: bool = False):
+                   step: int | None = None, best: bool = False, instance: int | None = None):
     """Trainer and training state of a run's checkpoint (latest by default).
+
+    A batch run (``run`` with seeds) restores with its leading axis of instances, or only
+    instance ``instance`` (then as a one-instance run's state).
 
     ``best``: the Snapshot (params, env_steps, grad_steps) of the iteration with the highest
     training-task success instead (``run_dir/best``); ``step`` must then be None.
@@ -601,7 +1003,17 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
     if train_tasks is None:
         train_tasks = default_task_sets(env, config, 1)[0]
     trainer = make_trainer(env, config, train_tasks)
-    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    batch = run_batch(run_dir)
+    if batch is None:
+        if instance is not None:
+            raise ValueError(f"{run_dir} is a run of one instance; pass instance=None")
+        abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    else:
+        instances = batch["seeds"] * len(batch["groups"])
+        if instance is not None and not 0 <= instance < instances:
+            raise ValueError(f"instance={instance}: {run_dir} has instances 0 … {instances - 1}")
+        abstract = jax.eval_shape(jax.vmap(trainer.init),
+                                  jnp.zeros((instances, 2), jnp.uint32))
     where = _best_dir(run_dir) if best else os.path.abspath(os.path.join(run_dir, "checkpoints"))
     steps = _steps(where)
     if not steps:
@@ -619,11 +1031,14 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
     found, restored, skipped = _restore_verified(where, target, steps, restore)
     if skipped:
         print(f"restore_params: {_skipped_note(skipped)}; using {found}", file=sys.stderr)
+    if batch is not None and instance is not None:
+        restored = jax.tree.map(lambda x: x[instance], restored)
     return trainer, restored
 
 
 def best_iteration(run_dir: str) -> int | None:
-    """The iteration of the run's best snapshot that passes verification (None if none)."""
+    """The iteration of the run's best snapshot that passes verification (None if none);
+    for a batch, the last iteration at which any instance improved."""
     return _newest_verified(_best_dir(run_dir))
 
 
@@ -633,21 +1048,23 @@ def _restore(manager, step: int, target) -> TrainingState:
     return state if isinstance(state, TrainingState) else TrainingState(*state)
 
 
-def _progress(step, total, row, elapsed, done, env_steps_per_iteration):
+def _progress(p: Progress) -> str:
     """One progress line: bar, time, ETA (from the iterations done in this process), env
-    steps/s of this iteration, losses and the latest evaluation."""
-    width = 20
-    filled = int(width * step / total)
+    steps/s of this iteration, losses and the latest evaluation (means over instances)."""
+    width, row = 20, p.row
+    filled = int(width * p.iteration / p.total)
     bar = "#" * filled + "-" * (width - filled)
-    eta = elapsed / max(done, 1) * (total - step)
-    rate = env_steps_per_iteration / max(row["iteration_s"], 1e-9)
-    parts = [f"[{bar}] {step}/{total}", f"{elapsed:6.0f}s eta {eta:5.0f}s",
-             f"{rate:,.0f} env steps/s", f"critic {row.get('critic_loss', float('nan')):.3f}",
-             f"kl {row.get('kl', float('nan')):.2f}",
-             f"prior {row.get('prior_success', float('nan')):.2f}",
-             f"post {row.get('posterior_success', float('nan')):.2f}"]
+    eta = p.elapsed_s / max(p.iteration - p.start, 1) * (p.total - p.iteration)
+
+    def mean(name):
+        return float(np.mean(row.get(name, np.nan)))
+
+    parts = [f"[{bar}] {p.iteration}/{p.total}", f"{p.elapsed_s:6.0f}s eta {eta:5.0f}s",
+             f"{p.env_steps_per_s:,.0f} env steps/s", f"critic {mean('critic_loss'):.3f}",
+             f"kl {mean('kl'):.2f}", f"prior {mean('prior_success'):.2f}",
+             f"post {mean('posterior_success'):.2f}"]
     if "train_success" in row:
-        parts.append(f"train@K {row['train_success']:.2f} test@K {row['test_success']:.2f}")
+        parts.append(f"train@K {mean('train_success'):.2f} test@K {mean('test_success'):.2f}")
     return " | ".join(parts)
 
 
