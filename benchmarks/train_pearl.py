@@ -35,12 +35,11 @@ from mjx_pih import overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
-from mjx_pih.evaluation import make_paper_test
 from mjx_pih.export import export_params
+from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import preset
-from mjx_pih.pearl.context import variant_code
-from mjx_pih.pearl.train import make_trainer
+from mjx_pih.pearl.loop import Evaluator, paper_selection
 
 TRACED = ("critic_loss", "q_mean", "alpha", "entropy", "kl", "prior_success",
           "posterior_success", "critic_grad_norm")
@@ -95,104 +94,100 @@ def main(argv=None) -> int:
     env = PegInHoleEnv(EnvConfig())
     train_tasks = config.training_tasks(env.config)
     test_tasks = tasks_lib.test_tasks(env.config, args.test_tasks, config.seed)
-    trainer = make_trainer(env, config, train_tasks)
-    keys = jax.random.split(jax.random.PRNGKey(config.seed), args.seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    iteration = jax.jit(jax.vmap(trainer.iteration))
-
-    def success(params, tasks, key, deterministic, mode="single"):
-        result = adapt(trainer, params, tasks, key, args.adapt_steps, mode, args.trials,
-                       deterministic)
-        per_task = (result.first_success <= args.adapt_steps).reshape(tasks.shape[0], -1)
-        return jnp.mean(per_task, axis=1)  # (tasks,)
-
     # Training and test tasks in one batch, sampled or mean actions a traced flag: one
     # compile for every evaluation. (Four functions made the first evaluation on an H100
     # take ≈ 60 s more than later ones.)
     all_tasks = jnp.asarray(np.concatenate([train_tasks, test_tasks]))
     n_train = len(train_tasks)
-    evaluate_all = jax.jit(jax.vmap(success, in_axes=(0, None, 0, None)))
-    evaluate_traj = jax.jit(jax.vmap(lambda p, t, k: success(p, t, k, False, "trajectory"),
-                                     in_axes=(0, None, 0)))
-    paper_test = make_paper_test(trainer, train_tasks, args.paper_trials,
-                                 args.paper_trajectories)
-    codes = jnp.full((args.seeds,), variant_code(args.variant))
+    fns = {}  # the evaluation functions, built once the run has its trainer
+
+    def evaluator(trainer, instances):
+        def success(params, tasks, key, deterministic, mode="single"):
+            result = adapt(trainer, params, tasks, key, args.adapt_steps, mode, args.trials,
+                           deterministic)
+            per_task = (result.first_success <= args.adapt_steps).reshape(tasks.shape[0], -1)
+            return jnp.mean(per_task, axis=1)  # (tasks,)
+
+        fns["all"] = jax.jit(jax.vmap(success, in_axes=(0, None, 0, None)))
+        fns["traj"] = jax.jit(jax.vmap(lambda p, t, k: success(p, t, k, False, "trajectory"),
+                                       in_axes=(0, None, 0)))
+        fns["paper"] = paper_selection(train_tasks, args.seeds, trials=args.paper_trials,
+                                       trajectories=args.paper_trajectories,
+                                       seed=config.seed)(trainer, instances).evaluate
+        return Evaluator(periodic, "score")
 
     def evaluate(params, keys, deterministic=False):
         """Per-seed, per-task success (seeds, tasks) on the training and the test tasks."""
-        per_task = np.asarray(evaluate_all(params, all_tasks, keys, jnp.asarray(deterministic)))
+        per_task = np.asarray(fns["all"](params, all_tasks, keys, jnp.asarray(deterministic)))
         return per_task[:, :n_train], per_task[:, n_train:]
 
     def evaluate_trajectory(params, keys):
         """As ``evaluate``, with trajectory-based adaptation."""
-        per_task = np.asarray(evaluate_traj(params, all_tasks, keys))
+        per_task = np.asarray(fns["traj"](params, all_tasks, keys))
         return per_task[:, :n_train], per_task[:, n_train:]
 
     def paper(params, done):
         """The paper's test on the training tasks per seed: (average return, success)."""
-        k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(config.seed + 20_000),
-                                                done), args.seeds)
-        result = jax.device_get(paper_test(params, k, codes))
-        return np.asarray(result.average_return).mean(1), np.asarray(result.success).mean(1)
+        values = fns["paper"](params, done, False)
+        return values["paper_return"], values["paper_success"]
+
+    def periodic(params, done, last):
+        """Every --eval-every iterations before the last (the final evaluation follows the
+        run): success in both action choices, the paper's test, the selection score."""
+        if not (args.eval_every and done % args.eval_every == 0 and done < config.iterations):
+            return None
+        k = jax.random.split(jax.random.PRNGKey(1000 + done - 1), args.seeds)
+        tr, te = (x.mean(1) for x in evaluate(params, k))
+        tr_d, te_d = (x.mean(1) for x in evaluate(params, k, True))
+        paper_return, paper_success = paper(params, done)
+        return {"train_success": tr, "test_success": te, "train_success_mean_actions": tr_d,
+                "test_success_mean_actions": te_d, "train_paper_return": paper_return,
+                "train_paper_success": paper_success,
+                "score": paper_return if args.select_by == "paper" else tr}
+
     device = jax.devices()[0]
     print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
           f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
-    state = init(keys)
-    best = BestSnapshot(state.params, args.seeds)
-    t0 = time.perf_counter()
-    compiled = iteration.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    print(f"iteration compiled in {compile_s:.1f} s", flush=True)
     history = []
     trace = {k: [] for k in TRACED}  # per-iteration means over seeds and gradient steps
     header = run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit)
-    t_train = time.perf_counter()
-    done = 0
-    eval_during_s = 0.0  # periodic evaluation time, excluded from the training rates
-    for i in range(config.iterations):
-        state, metrics = compiled(state)
-        done = i + 1
-        m = jax.device_get(metrics)
+
+    def progress(p):
+        m = p.row
         for k in TRACED:
             trace[k].append(float(np.mean(m[k])) if k in m else None)
-        if args.eval_every and done % args.eval_every == 0 and done < config.iterations:
-            t_eval = time.perf_counter()
-            k = jax.random.split(jax.random.PRNGKey(1000 + i), args.seeds)
-            tr, te = (x.mean(1) for x in evaluate(state.params, k))
-            tr_d, te_d = (x.mean(1) for x in evaluate(state.params, k, True))
-            paper_return, paper_success = paper(state.params, done)
-            best.offer(state.params, paper_return if args.select_by == "paper" else tr, done)
-            eval_during_s += time.perf_counter() - t_eval
-            history.append({"iteration": done, "env_steps": int(state.env_steps[0]),
-                            "train_seconds": time.perf_counter() - t_train - eval_during_s,
-                            "train_success": tr.tolist(), "test_success": te.tolist(),
-                            "train_success_mean_actions": tr_d.tolist(),
-                            "test_success_mean_actions": te_d.tolist(),
-                            "train_paper_return": paper_return.tolist(),
-                            "train_paper_success": paper_success.tolist()})
-            print(f"  eval @ {done}: train {np.round(tr, 3).tolist()} test "
-                  f"{np.round(te, 3).tolist()} (mean actions: train "
-                  f"{np.round(tr_d, 3).tolist()}); paper test on training tasks: return "
-                  f"{np.round(paper_return, 4).tolist()}", flush=True)
+        if "score" in m:
+            history.append({"iteration": p.iteration, "env_steps": m["env_steps"],
+                            "train_seconds": p.train_s,
+                            **{k: m[k].tolist() for k in (
+                                "train_success", "test_success", "train_success_mean_actions",
+                                "test_success_mean_actions")},
+                            "train_paper_return": m["train_paper_return"].tolist(),
+                            "train_paper_success": m["train_paper_success"].tolist()})
+            print(f"  eval @ {p.iteration}: train {np.round(m['train_success'], 3).tolist()} "
+                  f"test {np.round(m['test_success'], 3).tolist()} (mean actions: train "
+                  f"{np.round(m['train_success_mean_actions'], 3).tolist()}); paper test on "
+                  f"training tasks: return {np.round(m['train_paper_return'], 4).tolist()}",
+                  flush=True)
             # A partial record, so a run killed later still leaves what it measured.
             write_result(args.out, {**header, "complete": False, "variant": args.variant,
                                     "pearl_config": dataclasses.asdict(config),
-                                    "compile_s": compile_s, "history": history,
+                                    "compile_s": p.compile_s, "history": history,
                                     "trace": trace})
-        if (i + 1) % max(1, config.iterations // 10) == 0:
-            print(f"iter {i + 1}/{config.iterations}: critic {float(np.mean(m['critic_loss'])):.3f}"
-                  f" q {float(np.mean(m['q_mean'])):.2f} alpha {float(np.mean(m['alpha'])):.3f}"
-                  f" kl {float(np.mean(m['kl'])):.2f} prior-success "
-                  f"{float(np.mean(m['prior_success'])):.2f} posterior-success "
+        if p.iteration % max(1, config.iterations // 10) == 0:
+            print(f"iter {p.iteration}/{config.iterations}: critic "
+                  f"{float(np.mean(m['critic_loss'])):.3f} q {float(np.mean(m['q_mean'])):.2f} "
+                  f"alpha {float(np.mean(m['alpha'])):.3f} kl {float(np.mean(m['kl'])):.2f} "
+                  f"prior-success {float(np.mean(m['prior_success'])):.2f} posterior-success "
                   f"{float(np.mean(m.get('posterior_success', np.nan))):.2f} "
-                  f"({time.perf_counter() - t_train:.0f} s)", flush=True)
-        if (args.max_train_s is not None
-                and time.perf_counter() - t_train - eval_during_s > args.max_train_s):
-            print(f"stopping after {done} iterations: --max-train-s {args.max_train_s} reached",
-                  flush=True)
-            break
-    jax.block_until_ready(state)
-    train_s = time.perf_counter() - t_train - eval_during_s
+                  f"({p.elapsed_s:.0f} s)", flush=True)
+
+    run = loop.run(env, config, seeds=args.seeds, train_tasks=train_tasks, evaluator=evaluator,
+                   options=loop.LoopOptions(eval_every=args.eval_every,
+                                            max_train_s=args.max_train_s, progress=True),
+                   progress=progress)
+    state, done, train_s, compile_s = run.state, run.done, run.train_s, run.compile_s
+    eval_during_s = run.eval_s
     k = jax.random.split(jax.random.PRNGKey(7), args.seeds)
     t0 = time.perf_counter()
     train_success, test_success = evaluate(state.params, k)
@@ -200,8 +195,9 @@ def main(argv=None) -> int:
     train_traj, test_traj = (x.mean(1) for x in evaluate_trajectory(state.params, k))
     final_paper_return, final_paper_success = paper(state.params, done)
     eval_s = time.perf_counter() - t0
-    best.offer(state.params, final_paper_return if args.select_by == "paper"
-               else train_success.mean(1), done)
+    best = run.best
+    best.offer(loop.Snapshot(state.params, state.env_steps, state.grad_steps),
+               final_paper_return if args.select_by == "paper" else train_success.mean(1), done)
     # The best snapshot, evaluated afresh: its selection score is biased upwards.
     k = jax.random.split(jax.random.PRNGKey(8), args.seeds)
     best_train, best_test = (x.mean(1) for x in evaluate(best.params, k))
@@ -288,29 +284,6 @@ def main(argv=None) -> int:
                           train_tasks=train_tasks)
         print(f"exported {args.seeds} seeds' {args.export} params to {args.export_dir}")
     return 0
-
-
-class BestSnapshot:
-    """Per seed, the params of the evaluation with the highest training-task success.
-
-    Ties keep the earlier snapshot. ``params`` has the seeds' leading axis, like the state's.
-    """
-
-    def __init__(self, params, seeds: int):
-        self.params = params
-        self.score = np.full(seeds, -np.inf)  # any score beats none (returns are < 0)
-        self.iteration = np.zeros(seeds, dtype=int)
-
-    def offer(self, params, train_success, iteration: int) -> None:
-        better = np.asarray(train_success) > self.score
-        if not better.any():
-            return
-        self.score = np.where(better, train_success, self.score)
-        self.iteration = np.where(better, iteration, self.iteration)
-        mask = jnp.asarray(better)
-        self.params = jax.tree.map(
-            lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
-            params, self.params)
 
 
 if __name__ == "__main__":

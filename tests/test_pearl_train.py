@@ -322,12 +322,12 @@ def test_bad_config_and_cli_errors_before_compile():
 
 
 def test_best_snapshot_keeps_each_seeds_best_params():
-    from benchmarks.train_pearl import BestSnapshot
+    from mjx_pih.pearl.loop import BestSnapshot
 
     def params(a, b):  # two seeds' params: a leading seed axis, like a vmapped state
         return {"w": jnp.array([[a, a], [b, b]]), "b": jnp.array([a, b])}
 
-    best = BestSnapshot(params(0.0, 0.0), seeds=2)
+    best = BestSnapshot(params(0.0, 0.0), instances=2)
     best.offer(params(1.0, 1.0), [0.5, 0.2], iteration=10)
     best.offer(params(2.0, 2.0), [0.4, 0.6], iteration=20)  # seed 1 improves, seed 0 not
     best.offer(params(3.0, 3.0), [0.5, 0.6], iteration=30)  # ties keep the earlier
