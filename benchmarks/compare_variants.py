@@ -49,21 +49,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
-from benchmarks.train_pearl import BestSnapshot
 from mjx_pih import overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.evaluation import (
     grouped_adaptation_curves,
-    make_paper_test,
     make_posterior_spread,
     steps_to_reach,
 )
+from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import MODES, adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
 from mjx_pih.pearl.context import variant_code
-from mjx_pih.pearl.train import make_trainer, stack_hypers
 
 
 class TrainRun(NamedTuple):
@@ -71,16 +69,17 @@ class TrainRun(NamedTuple):
 
     trainer: Any
     state: Any  # final TrainingState, a leading axis of runs (group-major)
-    train_s: float  # training seconds, the paper tests excluded
+    train_s: float  # training seconds (the compile included), the paper tests excluded
     done: int  # iterations done
-    best: BestSnapshot | None  # per run, the params of the best paper test (eval_every > 0)
+    best: loop.BestSnapshot | None  # per run, the best paper test's Snapshot (eval_every > 0)
     paper_test: list  # one entry per paper test: iteration, per-run return and success
     paper_test_s: float  # seconds of the paper tests during training
 
 
 def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, variants=None,
                   points=None, eval_every=0, paper_trials=10, paper_trajectories=10):
-    """Meta-train all seeds in one compile; stop early once ``max_train_s`` has passed.
+    """Meta-train all seeds in one compile (``loop.run``); stop once ``max_train_s`` of
+    training has passed.
 
     With ``variants``, every variant's seeds train in that one compile too: the runs are
     vmapped over (variant code, seed), each variant with the seed keys of its own run, so
@@ -88,81 +87,54 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     is then variant-major: ``variants[k]``'s seeds are ``k · seeds … (k + 1) · seeds − 1``.
     With ``points`` (configs that differ in ``train.Hyper``'s fields), the groups are those
     hyperparameter points instead, all of ``config.variant``, vmapped over (point, seed).
+    Neither: the groups are ``[config.variant]``, its code traced as well.
 
     ``eval_every`` > 0: every that many iterations, and after the last, the paper's test
-    (``evaluation.paper_test``) of every run on the TRAINING tasks, and per run the best
+    (``loop.paper_selection``) of every run on the TRAINING tasks, and per run the best
     instance by its average return (test tasks never choose it). Returns a ``TrainRun``.
     """
-    if variants is not None and points is not None:
-        raise ValueError("pass variants or points, not both")
-    trainer = make_trainer(env, config, train_tasks)
-    keys = jax.random.split(jax.random.PRNGKey(config.seed), seeds)
-    if points is None:
-        names = [config.variant] if variants is None else list(variants)
-        hypers = None  # the config's own values
-    else:
-        names = [point_name(p) for p in points]
-        hypers = jax.tree.map(lambda x: jnp.repeat(x, seeds, axis=0), stack_hypers(points))
-    groups = len(names)
-    codes = jnp.repeat(jnp.asarray([variant_code(v) for v in (
-        variants if variants is not None else [config.variant] * groups)]), seeds)
-    state = jax.jit(jax.vmap(trainer.init))(jnp.tile(keys, (groups, 1)))
-    step = jax.jit(jax.vmap(trainer.iteration))
-    test = (make_paper_test(trainer, train_tasks, paper_trials, paper_trajectories)
-            if eval_every else None)
-    best = BestSnapshot(state.params, groups * seeds) if eval_every else None
+    if variants is None and points is None:
+        variants = [config.variant]
+    names, codes, _ = loop.instance_groups(config, seeds, variants, points)
+    groups, label = len(names), "+".join(names)
+    evaluator = (loop.paper_selection(train_tasks, seeds, groups, codes, paper_trials,
+                                      paper_trajectories, config.seed) if eval_every else None)
     history: list[dict] = []
-    label = "+".join(names)
-    paper_s = 0.0
+    previous_eval_s = [0.0]
 
-    def paper(done):
-        nonlocal paper_s
-        t_eval = time.perf_counter()
-        # every group gets the keys its runs would get alone
-        k = jnp.tile(jax.random.split(jax.random.fold_in(
-            jax.random.PRNGKey(config.seed + 20_000), done), seeds), (groups, 1))
-        result = jax.device_get(test(state.params, k, codes))
-        score = np.asarray(result.average_return).mean(1)
-        best.offer(state.params, score, done)
-        history.append({"iteration": done, "average_return": score.tolist(),
-                        "success": np.asarray(result.success).mean(1).tolist()})
-        took = time.perf_counter() - t_eval
-        paper_s += took
-        per = score.reshape(groups, seeds)
-        log(f"  paper test @ {done} ({took:.0f} s; training tasks, return per trajectory): "
-            + "; ".join(f"{name} {np.round(per[j], 4).tolist()}"
-                        for j, name in enumerate(names)))
-
-    t0 = time.perf_counter()
-    done = 0
-    for i in range(config.iterations):
-        state, metrics = step(state, codes, hypers)
-        done = i + 1
-        stop = False
-        if max_train_s is not None:
-            jax.block_until_ready(metrics)  # dispatch is asynchronous: time the finished work
-            if time.perf_counter() - t0 - paper_s > max_train_s:
-                log(f"  {label} stopped after iteration {done}: --max-train-s "
-                    f"{max_train_s:.0f} s reached")
-                stop = True
-        if eval_every and (done % eval_every == 0 or stop or done == config.iterations):
-            paper(done)
-        if done % max(1, config.iterations // 5) == 0:
+    def progress(p):
+        if "paper_return" in p.row:
+            score = p.row["paper_return"]
+            history.append({"iteration": p.iteration, "average_return": score.tolist(),
+                            "success": p.row["paper_success"].tolist()})
+            per = score.reshape(groups, seeds)
+            log(f"  paper test @ {p.iteration} ({p.eval_s - previous_eval_s[0]:.0f} s; "
+                "training tasks, return per trajectory): "
+                + "; ".join(f"{name} {np.round(per[j], 4).tolist()}"
+                            for j, name in enumerate(names)))
+            previous_eval_s[0] = p.eval_s
+        if p.iteration % max(1, config.iterations // 5) == 0:
             per = {k: np.asarray(v).reshape(groups, seeds).mean(1)
-                   for k, v in metrics.items() if k in ("critic_loss", "posterior_success")}
+                   for k, v in p.row.items() if k in ("critic_loss", "posterior_success")}
             for j, name in enumerate(names):
-                log(f"  {name} iter {done}/{config.iterations} critic "
+                log(f"  {name} iter {p.iteration}/{config.iterations} critic "
                     f"{per['critic_loss'][j]:.3f} posterior-success "
                     f"{per.get('posterior_success', [np.nan] * groups)[j]:.2f} "
-                    f"({time.perf_counter() - t0:.0f} s)")
-        if stop:
-            break
-    jax.block_until_ready(state)
-    return TrainRun(trainer, state, time.perf_counter() - t0 - paper_s, done, best, history,
-                    paper_s)
+                    f"({p.elapsed_s:.0f} s)")
+
+    run = loop.run(env, config, seeds=seeds, variants=None if points else variants,
+                   points=points, train_tasks=train_tasks, evaluator=evaluator,
+                   options=loop.LoopOptions(eval_every=eval_every, max_train_s=max_train_s,
+                                            progress=False),
+                   progress=progress)
+    if max_train_s is not None and run.done < config.iterations:
+        log(f"  {label} stopped after iteration {run.done}: --max-train-s "
+            f"{max_train_s:.0f} s reached")
+    return TrainRun(run.trainer, run.state, run.train_s + run.compile_s, run.done, run.best,
+                    history, run.eval_s)
 
 
-SWEEPABLE = ("kl_weight", "context_mix")
+SWEEPABLE = loop.SWEEPABLE
 """The PearlConfig fields ``--sweep`` may take (``train.Hyper``'s: traced, one compile)."""
 
 
@@ -198,14 +170,7 @@ def sweep_points(base, items) -> list:
     return [dataclasses.replace(base, **g) for g in grid]
 
 
-def point_name(point) -> str:
-    """A sweep point's name: its swept values, e.g. ``kl_weight=0.01,context_mix=0.5:0:0.5``."""
-    parts = []
-    for field in SWEEPABLE:
-        value = getattr(point, field)
-        text = ":".join(f"{x:.3g}" for x in value) if field == "context_mix" else f"{value:g}"
-        parts.append(f"{field}={text}")
-    return ",".join(parts)
+point_name = loop.point_name
 
 
 def rates(state, run: int, done: int, train_s: float) -> dict:
@@ -219,20 +184,20 @@ def rates(state, run: int, done: int, train_s: float) -> dict:
 
 def sac_curve(env, base, task, iterations, trials, key):
     """SAC from scratch on one task: success of the deterministic policy after each iteration."""
-    config = sac_from_scratch("m", **base)
-    trainer = make_trainer(env, config, np.asarray(task)[None])
-    state = jax.jit(trainer.init)(key)
-    step = jax.jit(trainer.iteration)
+    config = dataclasses.replace(sac_from_scratch("m", **base), iterations=iterations)
     length = env.config.episode_length
-    evaluate = jax.jit(lambda p, k: jnp.mean(
-        adapt(trainer, p, jnp.asarray(task)[None], k, length, "single", trials).first_success
-        <= length))
-    env_steps, success = [], []
-    for i in range(iterations):
-        state, _ = step(state)
-        env_steps.append(int(state.env_steps))
-        success.append(float(evaluate(state.params, jax.random.fold_in(key, i))))
-    return env_steps, success
+    tasks = jnp.asarray(task)[None]
+
+    def evaluator(trainer, instances):
+        success = jax.jit(lambda p, k: jnp.mean(
+            adapt(trainer, p, tasks, k, length, "single", trials).first_success <= length))
+        return loop.Evaluator(lambda p, done, last: {"success": float(success(
+            p, jax.random.fold_in(key, done - 1)))}, "success")
+
+    run = loop.run(env, config, keys=key, train_tasks=np.asarray(task)[None],
+                   evaluator=evaluator, options=loop.LoopOptions(eval_every=1, progress=False),
+                   shard_tasks=False)
+    return [int(r["env_steps"]) for r in run.rows], [r["success"] for r in run.rows]
 
 
 INSTANCES = (("final", "curves"), ("best", "curves_best"))
