@@ -23,9 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
+from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import adapt
 from mjx_pih.pearl.config import SAC_FORMS, PearlConfig, preset
-from mjx_pih.pearl.train import make_trainer
 
 # The probe's settings are those of tests/test_learning.py's hidden-goal test.
 PROBE = {"envs_per_task": 4, "grad_steps": 200, "batch_size": 128, "context_batch": 32,
@@ -55,25 +55,29 @@ def _setup(args):
 
 
 def run_form(env, config, tasks, steps, seeds, eval_every, trials):
-    trainer = make_trainer(env, config, tasks)
-    state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), seeds))
-    iteration = jax.jit(jax.vmap(trainer.iteration))
-
-    def success(params, key):
-        result = adapt(trainer, params, jnp.asarray(tasks), key, steps, "single", trials)
-        return jnp.mean(result.first_success <= steps)
-
-    evaluate = jax.jit(jax.vmap(success))
-    curve = []
     t0 = time.perf_counter()
-    for i in range(config.iterations):
-        state, _ = iteration(state)
-        if (i + 1) % eval_every == 0 or i + 1 == config.iterations:
-            keys = jax.random.split(jax.random.PRNGKey(100 + i), seeds)
-            rate = np.asarray(evaluate(state.params, keys))
-            curve.append({"iteration": i + 1, "success_per_seed": rate.tolist()})
-            print(f"  {config.sac_form} iter {i + 1}: success {np.round(rate, 3).tolist()} "
+
+    def evaluator(trainer, instances):
+        def success(params, key):
+            result = adapt(trainer, params, jnp.asarray(tasks), key, steps, "single", trials)
+            return jnp.mean(result.first_success <= steps)
+
+        batch = jax.jit(jax.vmap(success))
+
+        def evaluate(params, done, last):
+            keys = jax.random.split(jax.random.PRNGKey(99 + done), seeds)
+            rate = np.asarray(batch(params, keys))
+            print(f"  {config.sac_form} iter {done}: success {np.round(rate, 3).tolist()} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            return {"success_per_seed": rate}
+
+        return loop.Evaluator(evaluate, "success_per_seed")
+
+    run = loop.run(env, config, seeds=seeds, keys=jax.random.split(jax.random.PRNGKey(0), seeds),
+                   train_tasks=tasks, evaluator=evaluator,
+                   options=loop.LoopOptions(eval_every=eval_every, progress=False))
+    curve = [{"iteration": r["iteration"], "success_per_seed": r["success_per_seed"].tolist()}
+             for r in run.rows if "success_per_seed" in r]
     return {"curve": curve, "seconds": time.perf_counter() - t0}
 
 
