@@ -129,12 +129,13 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,
-               best: bool = False, overwrite: bool = True):
+               best: bool = False, overwrite: bool = True, instance: int | None = None):
     """Checkpoint of a training run → export directory.
 
     ``best``: export the run's best snapshot (highest training-task success) instead of
     its latest checkpoint. ``overwrite=False`` refuses an existing export before the
-    checkpoint is restored. ``sensor="force"`` is refused: a checkpoint has no F/T encoder."""
+    checkpoint is restored. ``sensor="force"`` is refused: a checkpoint has no F/T encoder.
+    ``instance``: which instance of a batch run (``loop.run`` with seeds) to export."""
     if sensor == "force":
         raise ValueError(NO_FORCE_ENCODER)
     export_format.check_destination(out_dir, overwrite)
@@ -142,10 +143,12 @@ def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | N
     from mjx_pih.pearl.loop import restore_params
 
     pearl, env_config = load_run_configs(run_dir)
-    _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step, best=best)
+    _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step, best=best,
+                              instance=instance)
     train_tasks = pearl.training_tasks(env_config)
     return export_params(state.params, pearl, env_config, out_dir, sensor,
                          extra={"run_dir": os.path.abspath(run_dir),
                                 "checkpoint": "best" if best else "latest",
+                                **({} if instance is None else {"instance": instance}),
                                 "grad_steps": int(state.grad_steps)},
                          train_tasks=train_tasks, overwrite=overwrite)

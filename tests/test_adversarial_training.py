@@ -421,6 +421,7 @@ TRAIN_BAD = st.one_of(
     st.integers(max_value=0).map(lambda n: ["--iterations", str(n)]),
     NOT_INT.map(lambda s: ["--iterations", s]),
     st.integers(max_value=0).map(lambda n: ["--checkpoint-every", str(n)]),
+    st.integers(max_value=0).map(lambda n: ["--seeds", str(n)]),
     st.integers(max_value=0).map(lambda n: ["--eval-every", str(n)]),
     st.text(min_size=1, max_size=8).filter(lambda s: s not in ("smoke", "paper")
                                            and not s.startswith("-")).map(

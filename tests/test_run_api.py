@@ -16,9 +16,11 @@ from mjx_pih.pearl.loop import (
     RunDirError,
     TrainingDiverged,
     metrics_table,
+    restore_params,
     run,
     seed_keys,
     single_transition,
+    train,
 )
 from mjx_pih.pearl.train import make_trainer
 from mjx_pih.probe import PointGoalEnv
@@ -156,3 +158,23 @@ def test_time_cap_stops_and_the_progress_callback_sees_every_iteration(env, task
                  options=capped, progress=seen.append)
     assert result.done == 1 and [p.iteration for p in seen] == [1]
     assert seen[0].total == 5 and result.train_s > 0 and result.compile_s > 0
+
+
+def test_train_with_seeds_writes_a_batch_run_that_restores_per_instance(env, tasks, tmp_path):
+    """``train(seeds=2)`` (``mjx-pih-train --seeds 2``): each instance's checkpoint and best
+    snapshot restore alone, equal to that instance of the batch."""
+    run_dir = str(tmp_path / "batch")
+    options = LoopOptions(progress=False, checkpoint_every=1, eval_every=1, eval_steps=10,
+                          eval_trials=1)
+    row = train(env, TINY, run_dir, options=options, train_tasks=tasks,
+                test_tasks=env.tasks(2, seed=1), seeds=2)
+    assert np.shape(row["train_success"]) == (2,) and row["iteration"] == TINY.iterations
+    _, batch = restore_params(run_dir, env, TINY, tasks)
+    for i in range(2):
+        _, one = restore_params(run_dir, env, TINY, tasks, instance=i)
+        for a, b in zip(_leaves(one.params), _leaves(batch.params)):
+            np.testing.assert_array_equal(a, b[i])
+        _, best = restore_params(run_dir, env, TINY, tasks, best=True, instance=i)
+        assert int(best.grad_steps) % TINY.grad_steps == 0 and int(best.grad_steps) > 0
+    with pytest.raises(ValueError, match="instance=2"):
+        restore_params(run_dir, env, TINY, tasks, instance=2)

@@ -2,12 +2,17 @@
 
   mjx-pih-train --preset smoke --variant MP --run-dir runs/mp_smoke
   mjx-pih-train --preset smoke --variant MP --run-dir runs/mp_smoke --resume
+  mjx-pih-train --preset smoke --variant MP --seeds 3 --run-dir runs/mp_smoke_3seeds
   mjx-pih-train --preset paper --set grad_steps=500 motion_source=camera \
       --env-set camera.pixel_noise_px=1 --max-train-s 300 --export exports/mp
 
 A preset is a named base (``PearlConfig`` presets); ``--set`` changes any of its fields and
 ``--env-set`` any ``EnvConfig`` field (``mjx_pih.overrides``: each value parsed by its field's
 type, nested fields through a dot).
+
+``--seeds N`` trains N instances in one compile (``jax.vmap``), their init keys split from
+``PRNGKey(seed)`` as ``benchmarks.train_pearl --seeds N`` splits them: the same instances.
+``--seeds 1`` (the default) is one instance from ``PRNGKey(seed)`` with no batch axis.
 
 Every argument and the run dir are checked before any compile; a user error answers with
 one ``mjx-pih-train: error:`` line and exit status 2.
@@ -16,6 +21,7 @@ one ``mjx-pih-train: error:`` line and exit status 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -26,6 +32,8 @@ def parse_args(argv=None):
     parser.add_argument("--variant", default="MP", choices=["OP", "MP", "MR"])
     parser.add_argument("--env-variant", default="position", choices=["position", "orientation"])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="instances trained together in one compile (default 1)")
     parser.add_argument("--iterations", type=int, default=None, help="override the preset")
     parser.add_argument("--run-dir", default=None, help="default: runs/<variant>_<preset>_s<seed>")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
@@ -74,11 +82,14 @@ def parse_args(argv=None):
             export_format.check_destination(args.export, overwrite=False)
         except export_format.ExportError as err:
             parser.error(f"--export: {err}")
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
     if args.checkpoint_every < 1 or args.eval_every < 1:
         parser.error("--checkpoint-every and --eval-every must be >= 1")
     if args.run_dir is not None and not args.run_dir.strip():
         parser.error("--run-dir must not be empty")
-    args.run_dir = args.run_dir or f"runs/{args.variant}_{args.preset}_s{args.seed}"
+    batch = f"x{args.seeds}" if args.seeds > 1 else ""
+    args.run_dir = args.run_dir or f"runs/{args.variant}_{args.preset}_s{args.seed}{batch}"
     return args, config
 
 
@@ -95,15 +106,19 @@ def main(argv=None) -> int:
         LoopOptions,
         RunDirError,
         TrainingDiverged,
+        batch_of,
         check_run_dir,
         train,
     )
 
+    seeds = args.seeds if args.seeds > 1 else None
     try:  # the run dir is checked before any compile (and again by train)
-        check_run_dir(args.run_dir, config, args.env_config, args.resume, args.override_config)
+        check_run_dir(args.run_dir, config, args.env_config, args.resume, args.override_config,
+                      batch=batch_of(config, seeds))
     except (RunDirError, FileExistsError) as err:
         return _error(str(err))
     import jax
+    import numpy as np
 
     if args.distributed:
         try:
@@ -116,6 +131,7 @@ def main(argv=None) -> int:
 
     env = PegInHoleEnv(args.env_config)
     print(f"mjx-pih-train: {args.variant} preset={args.preset} seed={args.seed} "
+          f"{f'seeds={args.seeds} ' if seeds else ''}"
           f"tasks={config.num_train_tasks}×{config.envs_per_task} envs, "
           f"{config.iterations} iterations, device={jax.devices()[0]}, run dir {args.run_dir}",
           flush=True)
@@ -123,7 +139,7 @@ def main(argv=None) -> int:
                           max_train_s=args.max_train_s)
     try:
         row = train(env, config, args.run_dir, resume=args.resume, options=options,
-                    override_config=args.override_config)
+                    override_config=args.override_config, seeds=seeds)
     except (TrainingDiverged, FileExistsError, RunDirError, CheckpointError) as err:
         return _error(str(err))
     except OSError as err:  # the disk filled or the run dir vanished mid-run
@@ -134,11 +150,19 @@ def main(argv=None) -> int:
 
         print(f"exporting the final params to {args.export} ...", flush=True)
         try:
-            export_run(args.run_dir, args.export, overwrite=False)
+            if seeds is None:
+                export_run(args.run_dir, args.export, overwrite=False)
+            for i in range(seeds or 0):
+                export_run(args.run_dir, os.path.join(args.export, f"seed{i}"),
+                           overwrite=False, instance=i)
         except (ExportError, OSError) as err:
             return _error(f"--export: {err} (the run itself is complete in {args.run_dir})")
-    print(f"done: train success@{options.eval_steps} {row.get('train_success', float('nan')):.2f}, "
-          f"test success@{options.eval_steps} {row.get('test_success', float('nan')):.2f}; "
+    def value(name):  # one instance's number, or a batch's per instance
+        v = np.asarray(row.get(name, np.nan), float)
+        return f"{v:.2f}" if v.ndim == 0 else str(np.round(v, 2).tolist())
+
+    print(f"done: train success@{options.eval_steps} {value('train_success')}, "
+          f"test success@{options.eval_steps} {value('test_success')}; "
           f"metrics in {args.run_dir}/metrics.csv")
     return 0
 
