@@ -34,7 +34,7 @@ from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import overrides
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
-from mjx_pih.pearl import buffers
+from mjx_pih.pearl import buffers, loop
 from mjx_pih.pearl.config import preset
 from mjx_pih.pearl.context import context_features, reward_signal
 from mjx_pih.pearl.posterior import product_of_gaussians
@@ -146,9 +146,7 @@ def main(argv=None) -> int:
         env_config = dataclasses.replace(env_config, solver_iterations=args.solver_iterations)
     env = PegInHoleEnv(env_config)
     tasks = config.training_tasks(env_config)
-    trainer = make_trainer(env, config, tasks)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed))
-    iteration = jax.jit(trainer.iteration)
+    trainer = make_trainer(env, config, tasks)  # the analysis's pure functions
     header = run_header("bellman_errors", "benchmarks.bellman_errors", argv, args.commit)
     trace, timeline = [], []
 
@@ -159,20 +157,23 @@ def main(argv=None) -> int:
                          **summary(e, float(jnp.exp(state.log_alpha)))})
         return e
 
-    for i in range(args.iterations):
-        state, metrics = iteration(state)
-        trace.append(float(metrics["critic_loss"]))
-        if (i + 1) % 10 == 0 or i + 1 == args.iterations:
-            print(f"iter {i + 1}/{args.iterations}: critic {trace[-1]:.3f}", flush=True)
-        if args.probe_every and (i + 1) % args.probe_every == 0 and i + 1 < args.iterations:
-            probe(state, i + 1)
+    def progress(p):
+        trace.append(p.row["critic_loss"])
+        done = p.iteration
+        if done % 10 == 0 or done == args.iterations:
+            print(f"iter {done}/{args.iterations}: critic {trace[-1]:.3f}", flush=True)
+        if args.probe_every and done % args.probe_every == 0 and done < args.iterations:
+            probe(p.state, done)
             row = timeline[-1]
-            write_result(args.out, {**header, "complete": False, "iterations_done": i + 1,
+            write_result(args.out, {**header, "complete": False, "iterations_done": done,
                                     "pearl_config": dataclasses.asdict(config),
                                     "critic_loss_trace": trace, "timeline": timeline})
-            print(f"  probe @ {i + 1}: fit {row['mean_fit_error']:.3f} noise "
+            print(f"  probe @ {done}: fit {row['mean_fit_error']:.3f} noise "
                   f"{row['mean_target_noise']:.3f} saturated {row['saturated_fraction']:.2f} "
                   f"log-std {row['next_log_std']:.2f}", flush=True)
+
+    state = loop.run(env, config, train_tasks=tasks, progress=progress, shard_tasks=False,
+                     options=loop.LoopOptions(progress=False)).state
     e = probe(state, args.iterations)
     table = buckets(e, np.asarray(tasks), env_config.max_step_mm)
     n = e["error"].shape[1]

@@ -31,8 +31,8 @@ import jax.numpy as jnp
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
+from mjx_pih.pearl import loop
 from mjx_pih.pearl.config import preset
-from mjx_pih.pearl.train import make_trainer
 
 
 def install_device_put_replicated_shim() -> bool:
@@ -49,17 +49,12 @@ def install_device_put_replicated_shim() -> bool:
 
 
 def time_ours(config, env, train_tasks, iterations: int) -> dict:
-    """Steady-state rates of our jitted iteration (one seed), compile excluded."""
-    trainer = make_trainer(env, config, train_tasks)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    step = jax.jit(trainer.iteration).lower(state).compile()
-    state, _ = step(state)  # warm-up (first buffer fill)
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    for _ in range(iterations):
-        state, _ = step(state)
-    jax.block_until_ready(state)
-    seconds = (time.perf_counter() - t0) / iterations
+    """Steady-state rates of our jitted iteration (one seed), compile excluded: the mean
+    time of ``loop.run``'s iterations after a warm-up one (the first buffer fill)."""
+    run = loop.run(env, dataclasses.replace(config, iterations=iterations + 1),
+                   keys=jax.random.PRNGKey(0), train_tasks=train_tasks, shard_tasks=False,
+                   options=loop.LoopOptions(progress=False))
+    seconds = sum(r["iteration_s"] for r in run.rows[1:]) / iterations
     length = env.config.episode_length
     env_steps = (config.num_train_tasks * config.envs_per_task * length
                  * (config.prior_episodes + config.posterior_episodes))

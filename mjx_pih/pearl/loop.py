@@ -496,6 +496,7 @@ class Progress(NamedTuple):
     compile_s: float  # the iteration's compile (0 if nothing was left to train)
     eval_s: float  # evaluation seconds so far in this process
     row: dict[str, Any]  # this iteration's metrics (and evaluation, if one ran)
+    state: Any  # the TrainingState after this iteration (for analyses of the buffers)
 
 
 class RunResult(NamedTuple):
@@ -800,7 +801,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
             progress(Progress(done, config.iterations, start, train_s,
                               time.perf_counter() - t_loop,
                               (row["env_steps"] - previous) / max(iteration_s, 1e-9),
-                              compile_s, eval_s, row))
+                              compile_s, eval_s, row, state))
             if capped:
                 say(f"stopped after iteration {done}: the {options.max_train_s:.0f} s time "
                     "cap" + ("; resume continues from its checkpoint" if run_dir else ""),
