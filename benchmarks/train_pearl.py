@@ -14,6 +14,9 @@ tasks choose it; it is then evaluated afresh (new keys) on the training and test
 both adaptation modes, beside the final params, and ``--export`` picks which params are
 exported (default: best).
 
+Training is ``loop.run`` over the seeds' batch; with ``--run-dir`` it checkpoints there, and
+``--resume`` continues a killed run (its history and trace then from the run's metrics.csv).
+
   python -m benchmarks.train_pearl --preset paper --variant MP --seeds 3 \
       --out benchmarks/results/train_pearl_mp.json
 """
@@ -73,9 +76,19 @@ def main(argv=None) -> int:
                         help="also export each seed's params (deploy format) to DIR/seed<i>")
     parser.add_argument("--export", default="best", choices=["best", "final"],
                         help="which params --export-dir gets (best: the best snapshot)")
+    parser.add_argument("--run-dir", default=None,
+                        help="checkpoint the seeds' batch into DIR (metrics.csv, best/), so "
+                             "--resume continues a killed run")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --run-dir from its newest checkpoint")
+    parser.add_argument("--checkpoint-every", type=int, default=5)
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/train_pearl.json")
     args = parser.parse_args(argv)
+    if args.resume and args.run_dir is None:
+        parser.error("--resume needs --run-dir")
+    if args.checkpoint_every < 1:
+        parser.error("--checkpoint-every must be >= 1")
     fields = {"variant": args.variant}
     if args.iterations is not None:
         fields["iterations"] = args.iterations
@@ -148,22 +161,16 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     print(f"device {device.device_kind}; {args.variant} preset={args.preset} seeds={args.seeds} "
           f"iterations={config.iterations} grad_steps={config.grad_steps}", flush=True)
-    history = []
-    trace = {k: [] for k in TRACED}  # per-iteration means over seeds and gradient steps
+    history = []  # this process's evaluations (the final record: the whole run's)
+    trace = {k: [] for k in TRACED}
     header = run_header("train_pearl", "benchmarks.train_pearl", argv, args.commit)
 
     def progress(p):
         m = p.row
         for k in TRACED:
-            trace[k].append(float(np.mean(m[k])) if k in m else None)
+            trace[k].append(trace_value(m, k))
         if "score" in m:
-            history.append({"iteration": p.iteration, "env_steps": m["env_steps"],
-                            "train_seconds": p.train_s,
-                            **{k: m[k].tolist() for k in (
-                                "train_success", "test_success", "train_success_mean_actions",
-                                "test_success_mean_actions")},
-                            "train_paper_return": m["train_paper_return"].tolist(),
-                            "train_paper_success": m["train_paper_success"].tolist()})
+            history.append(history_entry(m, p.train_s))
             print(f"  eval @ {p.iteration}: train {np.round(m['train_success'], 3).tolist()} "
                   f"test {np.round(m['test_success'], 3).tolist()} (mean actions: train "
                   f"{np.round(m['train_success_mean_actions'], 3).tolist()}); paper test on "
@@ -182,11 +189,25 @@ def main(argv=None) -> int:
                   f"{float(np.mean(m.get('posterior_success', np.nan))):.2f} "
                   f"({p.elapsed_s:.0f} s)", flush=True)
 
-    run = loop.run(env, config, seeds=args.seeds, train_tasks=train_tasks, evaluator=evaluator,
-                   options=loop.LoopOptions(eval_every=args.eval_every,
-                                            max_train_s=args.max_train_s, progress=True),
-                   progress=progress)
+    try:
+        run = loop.run(env, config, seeds=args.seeds, train_tasks=train_tasks,
+                       evaluator=evaluator, run_dir=args.run_dir, resume=args.resume,
+                       options=loop.LoopOptions(eval_every=args.eval_every,
+                                                checkpoint_every=args.checkpoint_every,
+                                                max_train_s=args.max_train_s, progress=True),
+                       progress=progress)
+    except (loop.RunDirError, loop.CheckpointError, loop.TrainingDiverged,
+            FileExistsError) as err:
+        print(f"train_pearl: error: {err}", file=sys.stderr)
+        return 2
     state, done, train_s, compile_s = run.state, run.done, run.train_s, run.compile_s
+    # The whole run's evaluations and trace (a resume's earlier ones from its metrics.csv).
+    trace = {k: [trace_value(r, k) for r in run.rows] for k in TRACED}
+    history, seconds = [], 0.0
+    for r in run.rows:
+        seconds += r["iteration_s"]
+        if "score" in r:
+            history.append(history_entry(r, seconds))
     eval_during_s = run.eval_s
     k = jax.random.split(jax.random.PRNGKey(7), args.seeds)
     t0 = time.perf_counter()
@@ -284,6 +305,21 @@ def main(argv=None) -> int:
                           train_tasks=train_tasks)
         print(f"exported {args.seeds} seeds' {args.export} params to {args.export_dir}")
     return 0
+
+
+def trace_value(row, name):
+    """A row's metric as the trace keeps it: the mean over seeds (None: not measured), in
+    float32 as the metrics are, so rows read back from metrics.csv give the same means."""
+    return float(np.mean(np.asarray(row[name], np.float32))) if name in row else None
+
+
+def history_entry(row, train_seconds):
+    """One periodic evaluation of the history, from its metrics row."""
+    return {"iteration": int(row["iteration"]), "env_steps": int(row["env_steps"]),
+            "train_seconds": train_seconds,
+            **{k: np.asarray(row[k]).tolist() for k in (
+                "train_success", "test_success", "train_success_mean_actions",
+                "test_success_mean_actions", "train_paper_return", "train_paper_success")}}
 
 
 if __name__ == "__main__":

@@ -76,6 +76,11 @@ def test_one_instance_is_the_plain_jitted_loop_bit_for_bit(env, tasks):
         np.testing.assert_array_equal(a, b)
     assert result.rows[-1]["critic_loss"] == float(metrics["critic_loss"])
     assert result.best is None  # no evaluator, no best snapshot
+    policy = result.make_policy(result.params)
+    obs, z = jnp.zeros(env.observation_size), jnp.zeros(TINY.latent_size)
+    action = policy(obs, z, jax.random.PRNGKey(0), deterministic=True)
+    assert action.shape == (env.action_size,) and np.all(np.abs(np.asarray(action)) <= 1)
+    assert not np.allclose(policy(obs, z, jax.random.PRNGKey(0)), action)  # sampled
 
 
 def test_a_batch_is_the_plain_vmapped_loop_and_equals_its_instances_alone(
@@ -125,7 +130,7 @@ def test_a_batch_resumed_equals_it_uninterrupted_best_snapshot_included(env, tas
     resumed = _evaluated(env, tasks, str(tmp_path / "cut"), 3, resume=True)
     for a, b in zip(_leaves(full.state), _leaves(resumed.state)):
         np.testing.assert_array_equal(a, b)
-    assert _strip(full.rows[1:]) == _strip(resumed.rows[1:])  # the first: from the table
+    assert _strip(full.rows) == _strip(resumed.rows)  # the first read back from the table
     assert _strip(metrics_table(str(tmp_path / "full"))) == _strip(
         metrics_table(str(tmp_path / "cut")))
     # Per instance, the best is the first iteration of its highest training-task success.

@@ -885,9 +885,10 @@ def _table(rows, instances):
     out = []
     for r in rows:
         for i in range(instances):
+            # .item(): the float32's exact value, so the table reads back bit for bit
             out.append({"iteration": r["iteration"], "instance": i,
-                        **{k: (v[i] if np.ndim(v) else v) for k, v in r.items()
-                           if k != "iteration"}})
+                        **{k: (np.asarray(v)[i].item() if np.ndim(v) else v)
+                           for k, v in r.items() if k != "iteration"}})
     return out
 
 
