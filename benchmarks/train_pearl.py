@@ -68,8 +68,9 @@ def main(argv=None) -> int:
     parser.add_argument("--paper-trials", type=int, default=10)
     parser.add_argument("--paper-trajectories", type=int, default=10)
     parser.add_argument("--max-train-s", type=float, default=None,
-                        help="stop training after this many seconds (then evaluate and record "
-                             "the iterations done)")
+                        help="stop training after this many training seconds (compile and "
+                             "evaluations excluded), then evaluate and record the iterations "
+                             "done")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig overrides, e.g. gamma=0.95 kl_weight=0.05")
     parser.add_argument("--export-dir", default=None,

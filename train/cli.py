@@ -48,8 +48,9 @@ def parse_args(argv=None):
     parser.add_argument("--env-set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="EnvConfig fields, e.g. yaw_reward=false camera.pixel_noise_px=1")
     parser.add_argument("--max-train-s", type=float, default=None,
-                        help="stop (with a checkpoint) after the iteration that passes this "
-                             "many seconds; --resume continues")
+                        help="stop (evaluated, with a checkpoint) after the iteration that "
+                             "passes this many training seconds (compile and evaluations "
+                             "excluded); --resume continues")
     parser.add_argument("--export", default=None, metavar="DIR",
                         help="export the final params for the NumPy runner into DIR")
     parser.add_argument("--distributed", action="store_true",
