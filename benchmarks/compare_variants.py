@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import glob
 import json
 import os
@@ -77,7 +76,8 @@ class TrainRun(NamedTuple):
 
 
 def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, variants=None,
-                  points=None, eval_every=0, paper_trials=10, paper_trajectories=10):
+                  points=None, eval_every=0, paper_trials=10, paper_trajectories=10,
+                  run_dir=None, resume=False):
     """Meta-train all seeds in one compile (``loop.run``); stop once ``max_train_s`` of
     training has passed.
 
@@ -91,23 +91,21 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
 
     ``eval_every`` > 0: every that many iterations, and after the last, the paper's test
     (``loop.paper_selection``) of every run on the TRAINING tasks, and per run the best
-    instance by its average return (test tasks never choose it). Returns a ``TrainRun``.
+    instance by its average return (test tasks never choose it). ``run_dir``: checkpoint
+    there; ``resume``: continue from its newest checkpoint (a finished run restores at
+    once). Returns a ``TrainRun``.
     """
     if variants is None and points is None:
         variants = [config.variant]
     names, codes, _ = loop.instance_groups(config, seeds, variants, points)
-    groups, label = len(names), "+".join(names)
+    groups = len(names)
     evaluator = (loop.paper_selection(train_tasks, seeds, groups, codes, paper_trials,
                                       paper_trajectories, config.seed) if eval_every else None)
-    history: list[dict] = []
     previous_eval_s = [0.0]
 
     def progress(p):
         if "paper_return" in p.row:
-            score = p.row["paper_return"]
-            history.append({"iteration": p.iteration, "average_return": score.tolist(),
-                            "success": p.row["paper_success"].tolist()})
-            per = score.reshape(groups, seeds)
+            per = p.row["paper_return"].reshape(groups, seeds)
             log(f"  paper test @ {p.iteration} ({p.eval_s - previous_eval_s[0]:.0f} s; "
                 "training tasks, return per trajectory): "
                 + "; ".join(f"{name} {np.round(per[j], 4).tolist()}"
@@ -126,10 +124,12 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
                    points=points, train_tasks=train_tasks, evaluator=evaluator,
                    options=loop.LoopOptions(eval_every=eval_every, max_train_s=max_train_s,
                                             progress=False),
-                   progress=progress)
-    if max_train_s is not None and run.done < config.iterations:
-        log(f"  {label} stopped after iteration {run.done}: --max-train-s "
-            f"{max_train_s:.0f} s reached")
+                   progress=progress, run_dir=run_dir, resume=resume)
+    # The whole run's paper tests (a resume's earlier ones from its metrics.csv).
+    history = [{"iteration": int(r["iteration"]),
+                "average_return": np.asarray(r["paper_return"]).tolist(),
+                "success": np.asarray(r["paper_success"]).tolist()}
+               for r in run.rows if "paper_return" in r]
     return TrainRun(run.trainer, run.state, run.train_s + run.compile_s, run.done, run.best,
                     history, run.eval_s)
 
@@ -338,7 +338,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
     parser.add_argument("--sac-iterations", type=int, default=30)
     parser.add_argument("--max-train-s", type=float, default=None,
-                        help="stop each variant's training after this many seconds")
+                        help="stop each training after this many training seconds (the "
+                             "iterations' own time: compile and paper tests excluded)")
     parser.add_argument("--eval-every", type=int, default=0,
                         help="the paper's test (trajectory-based adaptation, --paper-trials x "
                              "--paper-trajectories per training task, average return) every N "
@@ -361,7 +362,14 @@ def main(argv=None) -> int:
     parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out-dir", default="benchmarks/results/compare")
+    parser.add_argument("--run-dir", default=None,
+                        help="checkpoint each training into DIR/<variants or sweep>, so "
+                             "--resume continues a killed comparison")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the trainings in --run-dir (finished ones restore)")
     args = parser.parse_args(argv)
+    if args.resume and args.run_dir is None:
+        parser.error("--resume needs --run-dir")
 
     if args.merge is not None:
         files = [f for pattern in args.merge for f in sorted(glob.glob(pattern))]
@@ -533,14 +541,24 @@ def main(argv=None) -> int:
                 **rates(run.state, j * args.seeds, run.done, run.train_s)}  # group-major
         record(complete=False)
 
-    train = functools.partial(train_variant, env, seeds=args.seeds, train_tasks=train_tasks,
-                              log=log, max_train_s=args.max_train_s,
-                              eval_every=args.eval_every, paper_trials=args.paper_trials,
-                              paper_trajectories=args.paper_trajectories)
+    def train(config, name, **kwargs):
+        """train_variant with the command's settings, checkpointed in --run-dir/name."""
+        where = None if args.run_dir is None else os.path.join(args.run_dir, name)
+        resume = args.resume and where is not None and os.path.isdir(
+            os.path.join(where, "checkpoints"))  # a part not begun before starts afresh
+        try:
+            return train_variant(env, config, args.seeds, train_tasks, log,
+                                 max_train_s=args.max_train_s, eval_every=args.eval_every,
+                                 paper_trials=args.paper_trials,
+                                 paper_trajectories=args.paper_trajectories, run_dir=where,
+                                 resume=resume, **kwargs)
+        except (loop.RunDirError, loop.CheckpointError, loop.TrainingDiverged,
+                FileExistsError) as err:
+            parser.exit(2, f"compare_variants: error: {err}\n")
     if points:
         log(f"{args.setting}: training {base.variant} at {len(points)} points x {args.seeds} "
             "seeds in one run")
-        run = train(base, points=points)
+        run = train(base, "sweep", points=points)
         names = [point_name(p) for p in points]
         final, best, eval_s = curves_of(run, {n: base.variant for n in names})
         spreads = [spread_of(run.trainer, params, base.variant) for params in
@@ -569,7 +587,7 @@ def main(argv=None) -> int:
     elif args.joint and args.variants:
         log(f"{args.setting}: training {' + '.join(args.variants)} × {args.seeds} seeds "
             "in one run")
-        run = train(base, variants=args.variants)
+        run = train(base, "+".join(args.variants), variants=args.variants)
         setting["joint_variants"] = list(args.variants)  # one training wall clock for all
         record(complete=False)  # the training's timing, before the evaluation
         # All variants' curves in one rollout per mode (the variant a traced code): one
@@ -578,7 +596,8 @@ def main(argv=None) -> int:
     else:
         for variant in args.variants:
             log(f"{args.setting}: training {variant} × {args.seeds} seeds")
-            keep_variants(train(dataclasses.replace(base, variant=variant)), [variant])
+            keep_variants(train(dataclasses.replace(base, variant=variant), variant),
+                          [variant])
     if args.sac_tasks and args.setting == "position":
         sac_base = {k: v for k, v in dataclasses.asdict(base).items()
                     if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",
