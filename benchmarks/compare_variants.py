@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import glob
 import json
 import os
@@ -49,21 +48,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
-from benchmarks.train_pearl import BestSnapshot
 from mjx_pih import overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.evaluation import (
     grouped_adaptation_curves,
-    make_paper_test,
     make_posterior_spread,
     steps_to_reach,
 )
+from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import MODES, adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
 from mjx_pih.pearl.context import variant_code
-from mjx_pih.pearl.train import make_trainer, stack_hypers
 
 
 class TrainRun(NamedTuple):
@@ -71,16 +68,18 @@ class TrainRun(NamedTuple):
 
     trainer: Any
     state: Any  # final TrainingState, a leading axis of runs (group-major)
-    train_s: float  # training seconds, the paper tests excluded
+    train_s: float  # training seconds (the compile included), the paper tests excluded
     done: int  # iterations done
-    best: BestSnapshot | None  # per run, the params of the best paper test (eval_every > 0)
+    best: loop.BestSnapshot | None  # per run, the best paper test's Snapshot (eval_every > 0)
     paper_test: list  # one entry per paper test: iteration, per-run return and success
     paper_test_s: float  # seconds of the paper tests during training
 
 
 def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, variants=None,
-                  points=None, eval_every=0, paper_trials=10, paper_trajectories=10):
-    """Meta-train all seeds in one compile; stop early once ``max_train_s`` has passed.
+                  points=None, eval_every=0, paper_trials=10, paper_trajectories=10,
+                  run_dir=None, resume=False):
+    """Meta-train all seeds in one compile (``loop.run``); stop once ``max_train_s`` of
+    training has passed.
 
     With ``variants``, every variant's seeds train in that one compile too: the runs are
     vmapped over (variant code, seed), each variant with the seed keys of its own run, so
@@ -88,81 +87,54 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     is then variant-major: ``variants[k]``'s seeds are ``k · seeds … (k + 1) · seeds − 1``.
     With ``points`` (configs that differ in ``train.Hyper``'s fields), the groups are those
     hyperparameter points instead, all of ``config.variant``, vmapped over (point, seed).
+    Neither: the groups are ``[config.variant]``, its code traced as well.
 
     ``eval_every`` > 0: every that many iterations, and after the last, the paper's test
-    (``evaluation.paper_test``) of every run on the TRAINING tasks, and per run the best
-    instance by its average return (test tasks never choose it). Returns a ``TrainRun``.
+    (``loop.paper_selection``) of every run on the TRAINING tasks, and per run the best
+    instance by its average return (test tasks never choose it). ``run_dir``: checkpoint
+    there; ``resume``: continue from its newest checkpoint (a finished run restores at
+    once). Returns a ``TrainRun``.
     """
-    if variants is not None and points is not None:
-        raise ValueError("pass variants or points, not both")
-    trainer = make_trainer(env, config, train_tasks)
-    keys = jax.random.split(jax.random.PRNGKey(config.seed), seeds)
-    if points is None:
-        names = [config.variant] if variants is None else list(variants)
-        hypers = None  # the config's own values
-    else:
-        names = [point_name(p) for p in points]
-        hypers = jax.tree.map(lambda x: jnp.repeat(x, seeds, axis=0), stack_hypers(points))
+    if variants is None and points is None:
+        variants = [config.variant]
+    names, codes, _ = loop.instance_groups(config, seeds, variants, points)
     groups = len(names)
-    codes = jnp.repeat(jnp.asarray([variant_code(v) for v in (
-        variants if variants is not None else [config.variant] * groups)]), seeds)
-    state = jax.jit(jax.vmap(trainer.init))(jnp.tile(keys, (groups, 1)))
-    step = jax.jit(jax.vmap(trainer.iteration))
-    test = (make_paper_test(trainer, train_tasks, paper_trials, paper_trajectories)
-            if eval_every else None)
-    best = BestSnapshot(state.params, groups * seeds) if eval_every else None
-    history: list[dict] = []
-    label = "+".join(names)
-    paper_s = 0.0
+    evaluator = (loop.paper_selection(train_tasks, seeds, groups, codes, paper_trials,
+                                      paper_trajectories, config.seed) if eval_every else None)
+    previous_eval_s = [0.0]
 
-    def paper(done):
-        nonlocal paper_s
-        t_eval = time.perf_counter()
-        # every group gets the keys its runs would get alone
-        k = jnp.tile(jax.random.split(jax.random.fold_in(
-            jax.random.PRNGKey(config.seed + 20_000), done), seeds), (groups, 1))
-        result = jax.device_get(test(state.params, k, codes))
-        score = np.asarray(result.average_return).mean(1)
-        best.offer(state.params, score, done)
-        history.append({"iteration": done, "average_return": score.tolist(),
-                        "success": np.asarray(result.success).mean(1).tolist()})
-        took = time.perf_counter() - t_eval
-        paper_s += took
-        per = score.reshape(groups, seeds)
-        log(f"  paper test @ {done} ({took:.0f} s; training tasks, return per trajectory): "
-            + "; ".join(f"{name} {np.round(per[j], 4).tolist()}"
-                        for j, name in enumerate(names)))
-
-    t0 = time.perf_counter()
-    done = 0
-    for i in range(config.iterations):
-        state, metrics = step(state, codes, hypers)
-        done = i + 1
-        stop = False
-        if max_train_s is not None:
-            jax.block_until_ready(metrics)  # dispatch is asynchronous: time the finished work
-            if time.perf_counter() - t0 - paper_s > max_train_s:
-                log(f"  {label} stopped after iteration {done}: --max-train-s "
-                    f"{max_train_s:.0f} s reached")
-                stop = True
-        if eval_every and (done % eval_every == 0 or stop or done == config.iterations):
-            paper(done)
-        if done % max(1, config.iterations // 5) == 0:
+    def progress(p):
+        if "paper_return" in p.row:
+            per = p.row["paper_return"].reshape(groups, seeds)
+            log(f"  paper test @ {p.iteration} ({p.eval_s - previous_eval_s[0]:.0f} s; "
+                "training tasks, return per trajectory): "
+                + "; ".join(f"{name} {np.round(per[j], 4).tolist()}"
+                            for j, name in enumerate(names)))
+            previous_eval_s[0] = p.eval_s
+        if p.iteration % max(1, config.iterations // 5) == 0:
             per = {k: np.asarray(v).reshape(groups, seeds).mean(1)
-                   for k, v in metrics.items() if k in ("critic_loss", "posterior_success")}
+                   for k, v in p.row.items() if k in ("critic_loss", "posterior_success")}
             for j, name in enumerate(names):
-                log(f"  {name} iter {done}/{config.iterations} critic "
+                log(f"  {name} iter {p.iteration}/{config.iterations} critic "
                     f"{per['critic_loss'][j]:.3f} posterior-success "
                     f"{per.get('posterior_success', [np.nan] * groups)[j]:.2f} "
-                    f"({time.perf_counter() - t0:.0f} s)")
-        if stop:
-            break
-    jax.block_until_ready(state)
-    return TrainRun(trainer, state, time.perf_counter() - t0 - paper_s, done, best, history,
-                    paper_s)
+                    f"({p.elapsed_s:.0f} s)")
+
+    run = loop.run(env, config, seeds=seeds, variants=None if points else variants,
+                   points=points, train_tasks=train_tasks, evaluator=evaluator,
+                   options=loop.LoopOptions(eval_every=eval_every, max_train_s=max_train_s,
+                                            progress=False),
+                   progress=progress, run_dir=run_dir, resume=resume)
+    # The whole run's paper tests (a resume's earlier ones from its metrics.csv).
+    history = [{"iteration": int(r["iteration"]),
+                "average_return": np.asarray(r["paper_return"]).tolist(),
+                "success": np.asarray(r["paper_success"]).tolist()}
+               for r in run.rows if "paper_return" in r]
+    return TrainRun(run.trainer, run.state, run.train_s + run.compile_s, run.done, run.best,
+                    history, run.eval_s)
 
 
-SWEEPABLE = ("kl_weight", "context_mix")
+SWEEPABLE = loop.SWEEPABLE
 """The PearlConfig fields ``--sweep`` may take (``train.Hyper``'s: traced, one compile)."""
 
 
@@ -198,14 +170,7 @@ def sweep_points(base, items) -> list:
     return [dataclasses.replace(base, **g) for g in grid]
 
 
-def point_name(point) -> str:
-    """A sweep point's name: its swept values, e.g. ``kl_weight=0.01,context_mix=0.5:0:0.5``."""
-    parts = []
-    for field in SWEEPABLE:
-        value = getattr(point, field)
-        text = ":".join(f"{x:.3g}" for x in value) if field == "context_mix" else f"{value:g}"
-        parts.append(f"{field}={text}")
-    return ",".join(parts)
+point_name = loop.point_name
 
 
 def rates(state, run: int, done: int, train_s: float) -> dict:
@@ -219,20 +184,20 @@ def rates(state, run: int, done: int, train_s: float) -> dict:
 
 def sac_curve(env, base, task, iterations, trials, key):
     """SAC from scratch on one task: success of the deterministic policy after each iteration."""
-    config = sac_from_scratch("m", **base)
-    trainer = make_trainer(env, config, np.asarray(task)[None])
-    state = jax.jit(trainer.init)(key)
-    step = jax.jit(trainer.iteration)
+    config = dataclasses.replace(sac_from_scratch("m", **base), iterations=iterations)
     length = env.config.episode_length
-    evaluate = jax.jit(lambda p, k: jnp.mean(
-        adapt(trainer, p, jnp.asarray(task)[None], k, length, "single", trials).first_success
-        <= length))
-    env_steps, success = [], []
-    for i in range(iterations):
-        state, _ = step(state)
-        env_steps.append(int(state.env_steps))
-        success.append(float(evaluate(state.params, jax.random.fold_in(key, i))))
-    return env_steps, success
+    tasks = jnp.asarray(task)[None]
+
+    def evaluator(trainer, instances):
+        success = jax.jit(lambda p, k: jnp.mean(
+            adapt(trainer, p, tasks, k, length, "single", trials).first_success <= length))
+        return loop.Evaluator(lambda p, done, last: {"success": float(success(
+            p, jax.random.fold_in(key, done - 1)))}, "success")
+
+    run = loop.run(env, config, keys=key, train_tasks=np.asarray(task)[None],
+                   evaluator=evaluator, options=loop.LoopOptions(eval_every=1, progress=False),
+                   shard_tasks=False)
+    return [int(r["env_steps"]) for r in run.rows], [r["success"] for r in run.rows]
 
 
 INSTANCES = (("final", "curves"), ("best", "curves_best"))
@@ -373,7 +338,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
     parser.add_argument("--sac-iterations", type=int, default=30)
     parser.add_argument("--max-train-s", type=float, default=None,
-                        help="stop each variant's training after this many seconds")
+                        help="stop each training after this many training seconds (the "
+                             "iterations' own time: compile and paper tests excluded)")
     parser.add_argument("--eval-every", type=int, default=0,
                         help="the paper's test (trajectory-based adaptation, --paper-trials x "
                              "--paper-trajectories per training task, average return) every N "
@@ -396,7 +362,14 @@ def main(argv=None) -> int:
     parser.add_argument("--merge", nargs="*", default=None, help="merge result JSONs instead")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out-dir", default="benchmarks/results/compare")
+    parser.add_argument("--run-dir", default=None,
+                        help="checkpoint each training into DIR/<variants or sweep>, so "
+                             "--resume continues a killed comparison")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the trainings in --run-dir (finished ones restore)")
     args = parser.parse_args(argv)
+    if args.resume and args.run_dir is None:
+        parser.error("--resume needs --run-dir")
 
     if args.merge is not None:
         files = [f for pattern in args.merge for f in sorted(glob.glob(pattern))]
@@ -568,14 +541,24 @@ def main(argv=None) -> int:
                 **rates(run.state, j * args.seeds, run.done, run.train_s)}  # group-major
         record(complete=False)
 
-    train = functools.partial(train_variant, env, seeds=args.seeds, train_tasks=train_tasks,
-                              log=log, max_train_s=args.max_train_s,
-                              eval_every=args.eval_every, paper_trials=args.paper_trials,
-                              paper_trajectories=args.paper_trajectories)
+    def train(config, name, **kwargs):
+        """train_variant with the command's settings, checkpointed in --run-dir/name."""
+        where = None if args.run_dir is None else os.path.join(args.run_dir, name)
+        resume = args.resume and where is not None and os.path.isdir(
+            os.path.join(where, "checkpoints"))  # a part not begun before starts afresh
+        try:
+            return train_variant(env, config, args.seeds, train_tasks, log,
+                                 max_train_s=args.max_train_s, eval_every=args.eval_every,
+                                 paper_trials=args.paper_trials,
+                                 paper_trajectories=args.paper_trajectories, run_dir=where,
+                                 resume=resume, **kwargs)
+        except (loop.RunDirError, loop.CheckpointError, loop.TrainingDiverged,
+                FileExistsError) as err:
+            parser.exit(2, f"compare_variants: error: {err}\n")
     if points:
         log(f"{args.setting}: training {base.variant} at {len(points)} points x {args.seeds} "
             "seeds in one run")
-        run = train(base, points=points)
+        run = train(base, "sweep", points=points)
         names = [point_name(p) for p in points]
         final, best, eval_s = curves_of(run, {n: base.variant for n in names})
         spreads = [spread_of(run.trainer, params, base.variant) for params in
@@ -604,7 +587,7 @@ def main(argv=None) -> int:
     elif args.joint and args.variants:
         log(f"{args.setting}: training {' + '.join(args.variants)} × {args.seeds} seeds "
             "in one run")
-        run = train(base, variants=args.variants)
+        run = train(base, "+".join(args.variants), variants=args.variants)
         setting["joint_variants"] = list(args.variants)  # one training wall clock for all
         record(complete=False)  # the training's timing, before the evaluation
         # All variants' curves in one rollout per mode (the variant a traced code): one
@@ -613,7 +596,8 @@ def main(argv=None) -> int:
     else:
         for variant in args.variants:
             log(f"{args.setting}: training {variant} × {args.seeds} seeds")
-            keep_variants(train(dataclasses.replace(base, variant=variant)), [variant])
+            keep_variants(train(dataclasses.replace(base, variant=variant), variant),
+                          [variant])
     if args.sac_tasks and args.setting == "position":
         sac_base = {k: v for k, v in dataclasses.asdict(base).items()
                     if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",
