@@ -9,6 +9,10 @@ Also records the scene facts that chose the substeps and solver settings (classi
 same physics as MJX to ~1e-5 mm): settle error of a 2 mm free-space move after each number
 of substeps, resting height on the plate, wall stop inside the hole, capture range.
 
+With ``--impl jax warp`` each MJX implementation is timed at every size, side by side in
+``impls`` (the first one's rows also stay at the top level, with the solver sweep); one
+that cannot run here (no warp-lang) is an error entry.
+
   python -m benchmarks.env_throughput --out benchmarks/results/env_throughput.json
 """
 
@@ -27,11 +31,13 @@ import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
-from mjx_pih.env import PegInHoleEnv
-from mjx_pih.env_config import EnvConfig
+from mjx_pih.env import PegInHoleEnv, warp_missing
+from mjx_pih.env_config import MJX_IMPLS, EnvConfig
 from mjx_pih.scene import cpsh_model
 
 MM = 1e-3
+# Contact slots per env given to MuJoCo Warp: 4 walls × 8 (its box-box returns up to 8).
+WARP_CONTACTS_PER_ENV = 32
 
 
 def _servo(model, data, target, substeps):
@@ -192,10 +198,51 @@ def measure_classic(config: EnvConfig, agent_steps: int, seed: int = 0) -> dict:
             "physics_steps_per_s": agent_steps * 2 * k / elapsed}
 
 
+def measure_impl(config: EnvConfig, impl: str, sizes, steps: int) -> dict:
+    """Every size on one MJX implementation; a backend that cannot run is an error entry."""
+    missing = warp_missing() if impl == "warp" else None
+    if missing:
+        print(f"{impl}: not measured ({missing})", flush=True)
+        return {"error": f"BackendUnavailable: {missing}", "sizes": []}
+    entry = {"sizes": [], "errors": []}
+    for batch in sizes:
+        cfg = dataclasses.replace(config, mjx_impl=impl,
+                                  warp_naconmax=WARP_CONTACTS_PER_ENV * batch)
+        try:
+            row = measure_batch(cfg, batch, steps)
+        except Exception as err:  # noqa: BLE001 - one failing size must not lose the others
+            entry["errors"].append({"batch": batch, "error": f"{type(err).__name__}: {err}"})
+            print(f"{impl} batch {batch:6d}: {entry['errors'][-1]['error']}", flush=True)
+            continue
+        entry["sizes"].append(row)
+        print(f"{impl} batch {batch:6d}: env {row['env_agent_steps_per_s']:12,.0f} agent "
+              f"steps/s | bare mjx.step {row['bare_agent_steps_per_s']:12,.0f} | env/bare "
+              f"{row['env_over_bare']:.2f} | compile env {row['env_compile_s']:.1f} s "
+              f"bare {row['bare_compile_s']:.1f} s", flush=True)
+    return entry
+
+
+def summary(sizes: list, classic: dict) -> dict | None:
+    """Ratios at the reference size (16384 envs, else the largest measured); None if none ran."""
+    if not sizes:
+        return None
+    ref = next((r for r in sizes if r["batch"] == 16384), sizes[-1])
+    return {
+        "reference_batch": ref["batch"],
+        "env_over_bare_at_reference": ref["env_over_bare"],
+        "env_over_classic_at_reference": ref["env_agent_steps_per_s"]
+        / classic["agent_steps_per_s"],
+        "best_env_agent_steps_per_s": max(r["env_agent_steps_per_s"] for r in sizes),
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 4096, 16384, 65536])
     parser.add_argument("--steps", type=int, default=20, help="agent steps timed per size")
+    parser.add_argument("--impl", nargs="+", default=["jax"],
+                        help=f"MJX implementations timed side by side, of {list(MJX_IMPLS)}; "
+                             "the first also runs the solver sweep")
     parser.add_argument("--classic-steps", type=int, default=300)
     parser.add_argument("--solver-sweep", nargs="*", default=["1/4", "2/4"],
                         help="extra 'iterations/ls_iterations' settings timed at the ceiling "
@@ -205,6 +252,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if min(args.sizes) < 1 or args.steps < 1:
         parser.error("--sizes and --steps must be >= 1")
+    bad = [i for i in args.impl if i not in MJX_IMPLS]
+    if bad:
+        parser.error(f"unknown --impl {bad}; expected some of {list(MJX_IMPLS)}")
 
     config = EnvConfig()
     device = jax.devices()[0]
@@ -214,37 +264,37 @@ def main(argv=None) -> int:
         **run_header("env_throughput", "benchmarks.env_throughput", argv, args.commit),
         "config": {k: v for k, v in dataclasses.asdict(config).items() if k != "camera"},
         "scene_facts": scene_facts(config),
-        "sizes": [],
+        "impls": {},
     }
     print("scene facts:", json.dumps(result["scene_facts"], indent=None)[:400], flush=True)
-    for batch in args.sizes:
-        row = measure_batch(config, batch, args.steps)
-        result["sizes"].append(row)
-        print(f"batch {batch:6d}: env {row['env_agent_steps_per_s']:12,.0f} agent steps/s | "
-              f"bare mjx.step {row['bare_agent_steps_per_s']:12,.0f} | env/bare "
-              f"{row['env_over_bare']:.2f} | compile env {row['env_compile_s']:.1f} s "
-              f"bare {row['bare_compile_s']:.1f} s", flush=True)
+    for impl in args.impl:
+        result["impls"][impl] = measure_impl(config, impl, args.sizes, args.steps)
+        write_result(args.out, result)  # a later backend's crash keeps this one's rows
     classic = measure_classic(config, args.classic_steps)
     result["classic_mujoco_one_core"] = classic
     print(f"classic MuJoCo, one core: {classic['agent_steps_per_s']:,.0f} agent steps/s",
           flush=True)
-
-    ref = next((r for r in result["sizes"] if r["batch"] == 16384), result["sizes"][-1])
-    result["summary"] = {
-        "reference_batch": ref["batch"],
-        "env_over_bare_at_reference": ref["env_over_bare"],
-        "env_over_classic_at_reference": ref["env_agent_steps_per_s"]
-        / classic["agent_steps_per_s"],
-        "best_env_agent_steps_per_s": max(r["env_agent_steps_per_s"] for r in result["sizes"]),
-    }
+    for entry in result["impls"].values():
+        entry["summary"] = summary(entry["sizes"], classic)
+    first = result["impls"][args.impl[0]]
+    # The first implementation's rows stay where single-backend results keep them.
+    result["sizes"] = first["sizes"]
+    result["summary"] = first["summary"]
+    if result["summary"] is None:
+        write_result(args.out, result)
+        print(f"no size ran on {args.impl[0]}; no solver sweep", flush=True)
+        return 1
+    ref_batch = result["summary"]["reference_batch"]
     sweep = []
     for setting in args.solver_sweep:
         iters, ls = (int(v) for v in setting.split("/"))
-        cfg = dataclasses.replace(config, solver_iterations=iters, ls_iterations=ls)
-        row = measure_batch(cfg, ref["batch"], args.steps)
+        cfg = dataclasses.replace(config, solver_iterations=iters, ls_iterations=ls,
+                                  mjx_impl=args.impl[0],
+                                  warp_naconmax=WARP_CONTACTS_PER_ENV * ref_batch)
+        row = measure_batch(cfg, ref_batch, args.steps)
         row["scene_facts"] = scene_facts(cfg)
         sweep.append(row)
-        print(f"solver {iters}/{ls} at {ref['batch']}: env "
+        print(f"solver {iters}/{ls} at {ref_batch}: env "
               f"{row['env_agent_steps_per_s']:,.0f} agent steps/s; wall stop "
               f"{row['scene_facts']['wall_stop_x_mm_clearance_0p5']} mm, rest "
               f"{row['scene_facts']['rest_height_on_plate_mm']} mm, capture "

@@ -35,7 +35,18 @@ class PegInHoleEnv(Env):
     def __init__(self, config: EnvConfig | None = None):
         self.config = config = config or EnvConfig()
         self.mj_model = cpsh_model(config)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self._warp = config.mjx_impl == "warp"
+        if self._warp:
+            check_warp()
+            self.mjx_model = quiet_solver_limits(mjx.put_model(self.mj_model, impl="warp"))
+            # MuJoCo Warp allocates its data from the host model, with one contact buffer
+            # for every world of a batch and constraint rows per world: built once here.
+            # Twice MJX-JAX's rows: Warp's box-box returns up to 8 contacts, JAX's 4.
+            self._data0 = mjx.make_data(self.mj_model, impl="warp",
+                                        naconmax=config.warp_naconmax,
+                                        njmax=2 * constraint_rows(self.mj_model))
+        else:
+            self.mjx_model = mjx.put_model(self.mj_model)
         self._orientation = config.orientation
         self._max_step = config.max_step_mm * MM
         self._max_yaw_step = float(np.deg2rad(config.max_yaw_step_deg))
@@ -103,7 +114,7 @@ class PegInHoleEnv(Env):
         key_cam, key_feat, key_bias, key_next = jax.random.split(rng, 4)
         qpos = jnp.asarray(self._start)
         half_yaw = task[2] / 2
-        data = mjx.make_data(self.mjx_model).replace(
+        data = (self._data0 if self._warp else mjx.make_data(self.mjx_model)).replace(
             qpos=qpos,
             ctrl=qpos,
             mocap_pos=jnp.array([[task[0], task[1], 0.0]]),
@@ -195,6 +206,13 @@ class PegInHoleEnv(Env):
             metrics={**stepped.metrics, **fresh.metrics, "nonfinite_reset": jnp.float32(1.0)})
         stepped = stepped.replace(
             metrics={**stepped.metrics, "nonfinite_reset": jnp.float32(0.0)})
+        if self._warp:
+            # Warp's contact buffer is shared by all envs: Data.where keeps it whole.
+            data = stepped.pipeline_state.where(~finite, fresh.pipeline_state)
+            rest = jax.tree.map(lambda new, ok: jnp.where(finite, ok, new),
+                                fresh.replace(pipeline_state=None),
+                                stepped.replace(pipeline_state=None))
+            return rest.replace(pipeline_state=data)
         return jax.tree.map(lambda new, ok: jnp.where(finite, ok, new), fresh, stepped)
 
     # --- internals --------------------------------------------------------------------
@@ -223,6 +241,59 @@ class PegInHoleEnv(Env):
         return camera_lib.detect_features(
             key, cam, self.config.camera, qpos[:3], peg_yaw, hole_top, task[2],
             self._peg_half, self.config.peg_length_mm * MM, self._hole_half)
+
+
+class BackendUnavailable(RuntimeError):
+    """The MJX implementation an EnvConfig asks for cannot run here."""
+
+
+def warp_missing() -> str | None:
+    """Why ``mjx_impl='warp'`` cannot run here (a missing package), or None when it can.
+
+    MJX 4.1 carries MuJoCo Warp itself (``mujoco.mjx.third_party.mujoco_warp``); what it
+    needs besides is NVIDIA's ``warp-lang`` (``pip install 'mujoco-mjx[warp]'``), which runs
+    kernels on a CUDA GPU or, compiled for it on first use, the CPU.
+    """
+    try:
+        import mujoco.mjx.warp as mjx_warp
+    except ImportError as err:  # an MJX without Warp support
+        return f"mujoco.mjx.warp is not importable ({err}); MJX >= 3.3 has it"
+    if not mjx_warp.WARP_INSTALLED:
+        return "the warp-lang package is not installed (pip install 'mujoco-mjx[warp]')"
+    if mjx_warp.mujoco_warp is None:
+        return "MuJoCo Warp (mujoco.mjx.third_party.mujoco_warp) failed to import"
+    return None
+
+
+def check_warp() -> None:
+    """Raise ``BackendUnavailable`` naming what is missing for ``mjx_impl='warp'``."""
+    missing = warp_missing()
+    if missing:
+        raise BackendUnavailable(f"EnvConfig.mjx_impl='warp' cannot run: {missing}")
+
+
+def quiet_solver_limits(model):
+    """A Warp model that prints no warning when a solve stops at its iteration limits.
+
+    MuJoCo Warp prints a line for every world and physics step whose solve stops at
+    ``iterations`` or ``ls_iterations`` (with the default 8 / 6, some 1 100 lines for the
+    25 envs × 504 physics steps of benchmarks/contact_options.py's facts script and its
+    timing); it still flags them in ``data._impl.overflow``. Buffer overflows (contacts,
+    constraint rows) still print.
+    """
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+    limits = OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
+    opt = model.opt._impl
+    return model.replace(opt=model.opt.replace(
+        _impl=opt.replace(warn_overflow=int(opt.warn_overflow) & ~int(limits))))
+
+
+def constraint_rows(model) -> int:
+    """Constraint rows one env can need at most: what MJX's JAX implementation allocates
+    (every contact its collision functions can return, plus joint limits)."""
+    data = mjx.make_data(mjx.put_model(model, impl="jax"))
+    return int(data._impl.efc_J.shape[0])
 
 
 def inserted(qpos: jax.Array, task: jax.Array, config: EnvConfig) -> jax.Array:

@@ -38,6 +38,11 @@ import math
 import numpy as np
 
 VARIANTS = ("position", "orientation")
+MJX_IMPLS = ("jax", "warp")
+PEG_COLLISIONS = ("box", "corners")
+INTEGRATORS = ("implicitfast", "euler", "rk4")
+SOLVERS = ("newton", "cg")
+CONES = ("pyramidal", "elliptic")
 
 
 def _check_finite(config) -> None:
@@ -175,6 +180,31 @@ class EnvConfig:
     (tests/test_env.py holds the probe's in-hole part); 8 leaves margin."""
     ls_iterations: int = 6
     """Line-search iterations per solver iteration."""
+    solver: str = "newton"
+    """MuJoCo constraint solver: 'newton' or 'cg'."""
+    integrator: str = "implicitfast"
+    """MuJoCo integrator: 'implicitfast' (servo damping implicit), 'euler' or 'rk4'."""
+    cone: str = "pyramidal"
+    """Friction cone: 'pyramidal' (4 constraint rows per contact) or 'elliptic' (3)."""
+    peg_collision: str = "box"
+    """The peg's contact geometry. 'box': the peg box itself (box-box against the four
+    walls, up to 4 contacts each). 'corners': four spheres inscribed in the peg's bottom
+    corners (one contact each per wall, the box stays visual). The peg only translates and
+    yaws and the walls are vertical, so its bottom corners are the first to touch: the
+    hole is convex, so a peg whose four corners are over it fits; the spheres round the
+    corners by ``corner_radius_mm``."""
+    corner_radius_mm: float = 0.5
+    """Radius of the corner spheres of ``peg_collision='corners'``."""
+    max_contact_points: int = 0
+    """0: every contact the collision functions return; n > 0: MJX (JAX implementation)
+    keeps the n deepest per step, so the solver sees fewer constraint rows."""
+    mjx_impl: str = "jax"
+    """MJX implementation: 'jax' (MJX's own) or 'warp' (MuJoCo Warp; needs the warp-lang
+    package, and runs on a CUDA GPU or, slowly, the CPU)."""
+    warp_naconmax: int = 16 * 16384
+    """MuJoCo Warp: contact slots for all envs of a batch together (one buffer for every
+    world); must be >= envs × contacts per env (16 for the box peg, 16 for the corners),
+    or contacts beyond it are dropped."""
     ft_noise_std: tuple[float, float] = (0.05, 0.002)
     """Per-reading Gaussian noise std of the F/T sensor: (force N, torque N·m)."""
     ft_bias_std: tuple[float, float] = (0.1, 0.004)
@@ -191,12 +221,25 @@ class EnvConfig:
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
+        for name, allowed in (("mjx_impl", MJX_IMPLS), ("peg_collision", PEG_COLLISIONS),
+                              ("integrator", INTEGRATORS), ("solver", SOLVERS),
+                              ("cone", CONES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; expected one of "
+                                 f"{allowed}")
         _check_finite(self)
         for name in ("episode_length", "substeps_per_phase", "solver_iterations",
-                     "ls_iterations"):
+                     "ls_iterations", "warp_naconmax"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if (isinstance(self.max_contact_points, bool)
+                or not isinstance(self.max_contact_points, int) or self.max_contact_points < 0):
+            raise ValueError("max_contact_points must be an integer >= 0 (0: no cap), got "
+                             f"{self.max_contact_points!r}")
+        if not 0 < self.corner_radius_mm < self.peg_size_mm / 2:
+            raise ValueError(f"corner_radius_mm must be in (0, peg_size_mm / 2 = "
+                             f"{self.peg_size_mm / 2}), got {self.corner_radius_mm}")
         positive = ("peg_size_mm", "peg_length_mm", "hole_depth_mm", "max_step_mm",
                     "timestep", "servo_kp", "moving_mass_kg", "start_height_mm")
         for name in positive:

@@ -23,6 +23,9 @@ from mjx_pih.env_config import EnvConfig
 
 MM = 1e-3
 PLATE_BASE_MM = 5.0  # thickness of the hole floor / plate base below the hole
+# EnvConfig's names → MJCF's spelling.
+SOLVER_NAMES = {"newton": "Newton", "cg": "CG"}
+INTEGRATOR_NAMES = {"implicitfast": "implicitfast", "euler": "Euler", "rk4": "RK4"}
 
 
 def cpsh_xml(config: EnvConfig) -> str:
@@ -50,10 +53,26 @@ def cpsh_xml(config: EnvConfig) -> str:
     yaw_actuator = (
         f'<position name="servo_yaw" joint="yaw" kp="{config.yaw_kp:g}" kv="{yaw_kv:g}"/>'
         if config.orientation else "")
+    peg_contact, corners = "", ""
+    if config.peg_collision == "corners":
+        # The box stays for mass, inertia and rendering; the spheres (group 3: not rendered)
+        # touch for it. Each sits in a bottom corner, tangent to the box's three faces there.
+        r = config.corner_radius_mm * MM
+        c = peg - r
+        peg_contact = ' contype="0" conaffinity="0"'
+        corners = "\n".join(
+            f'        <geom name="peg_corner_{i}" type="sphere" size="{r:g}" '
+            f'pos="{sx * c:g} {sy * c:g} {r:g}" mass="0" group="3" rgba="0.8 0.5 0.2 1"/>'
+            for i, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))))
+    # MJX reads this cap from the model's custom numerics (the deepest contacts are kept).
+    custom = (f'<custom><numeric name="max_contact_points" data="{config.max_contact_points}"/>'
+              '</custom>' if config.max_contact_points else "")
     return f"""
 <mujoco model="cpsh">
-  <option timestep="{config.timestep:g}" gravity="0 0 0" integrator="implicitfast"
+  <option timestep="{config.timestep:g}" gravity="0 0 0" integrator="{INTEGRATOR_NAMES[config.integrator]}"
+          solver="{SOLVER_NAMES[config.solver]}" cone="{config.cone}"
           iterations="{config.solver_iterations}" ls_iterations="{config.ls_iterations}"/>
+  {custom}
   <visual>
     <headlight ambient="0.25 0.25 0.25" diffuse="0.2 0.2 0.2" specular="0 0 0"/>
     <global offwidth="640" offheight="480"/>
@@ -81,7 +100,8 @@ def cpsh_xml(config: EnvConfig) -> str:
       <inertial pos="0 0 {peg_len + 0.01:g}" mass="{ee_mass:g}" diaginertia="1e-6 1e-6 1e-6"/>
       <body name="peg">
         <geom name="peg" size="{peg:g} {peg:g} {peg_len / 2:g}" pos="0 0 {peg_len / 2:g}"
-              mass="{peg_mass:g}" rgba="0.8 0.5 0.2 1"/>
+              mass="{peg_mass:g}" rgba="0.8 0.5 0.2 1"{peg_contact}/>
+{corners}
         <site name="wrist_ft" pos="0 0 {peg_len:g}" group="5"/>
       </body>
       <camera name="wrist" mode="fixed" pos="{cam[0]:g} {cam[1]:g} {cam[2]:g}" fovy="40"/>

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_pih import tasks as tasks_lib
-from mjx_pih.env import INFO_KEYS, PegInHoleEnv
+from mjx_pih.env import INFO_KEYS, PegInHoleEnv, warp_missing
 from mjx_pih.env_config import EnvConfig
 
 MM = 1e-3
@@ -53,10 +53,28 @@ def _run(fns, tasks, actions, key=0):
     return state
 
 
+# The scene's physics facts hold on each MJX implementation.
+BACKENDS = [
+    "jax",
+    pytest.param("warp", marks=pytest.mark.skipif(
+        warp_missing() is not None, reason=f"MJX warp implementation: {warp_missing()}")),
+]
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def physics(request, env, fns):
+    """(env, (reset, step)) on one MJX implementation; JAX's shares the module's compiles."""
+    if request.param == "jax":
+        return env, fns
+    # 32 contact slots per env (Warp's box-box returns up to 8 per wall) for up to 32 envs.
+    warp_env = PegInHoleEnv(EnvConfig(mjx_impl="warp", warp_naconmax=32 * 32))
+    return warp_env, (jax.jit(jax.vmap(warp_env.reset_task)), jax.jit(jax.vmap(warp_env.step)))
+
+
 @pytest.fixture(scope="module")
-def pressed(fns):
+def pressed(physics):
     """Every scenario after 8 full downward actions."""
-    return _run(fns, _tasks(SCENARIOS), [DOWN] * 8)
+    return _run(physics[1], _tasks(SCENARIOS), [DOWN] * 8)
 
 
 def _wrench(state):
@@ -87,8 +105,8 @@ def test_pressing_on_plate_reads_upward_force(pressed):
     assert torque[4, 0] > 0.006  # hole at -y: contact under +y, τ_x = r_y F_z > 0
 
 
-def test_wall_blocks_sideways_inside_hole(fns, pressed):
-    _, step = fns
+def test_wall_blocks_sideways_inside_hole(physics, pressed):
+    _, step = physics[1]
     pushed = step(pressed, jnp.tile(jnp.array([[1.0, 0.0, 0.0]]), (len(SCENARIOS), 1)))
     x = np.asarray(pushed.obs[:, 0] - pressed.obs[:, 0]) / MM
     # In the hole: stopped by the wall at the 0.5 mm clearance (+ what the start offset allows).
@@ -97,11 +115,12 @@ def test_wall_blocks_sideways_inside_hole(fns, pressed):
     np.testing.assert_allclose(x[~INSERTS], 2.0, atol=0.1)
 
 
-def test_peg_in_hole_stays_between_the_walls_under_random_pushes(env):
+def test_peg_in_hole_stays_between_the_walls_under_random_pushes(physics):
     """Inside the hole, random sideways pushes never throw the peg out of it.
 
     With 4 Newton iterations per physics step the solver did not converge on these
     wall contacts and ejected the peg (up to 133 mm in one step, in this very probe)."""
+    env = physics[0]
     reset, step = jax.jit(jax.vmap(env.reset_task)), jax.jit(jax.vmap(env.step))
     rng = np.random.default_rng(0)
     n = 32
@@ -120,8 +139,8 @@ def test_peg_in_hole_stays_between_the_walls_under_random_pushes(env):
         state = nxt
 
 
-def test_free_space_settles_and_reads_no_force(fns):
-    state = _run(fns, _tasks(SCENARIOS), [(1.0, -0.5, -0.25)])
+def test_free_space_settles_and_reads_no_force(physics):
+    state = _run(physics[1], _tasks(SCENARIOS), [(1.0, -0.5, -0.25)])
     moved = np.asarray(state.obs) / MM - np.array([0.0, 0.0, 10.0])
     # The peg reaches its target to within 0.1 mm in free space.
     np.testing.assert_allclose(moved, np.tile([2.0, -1.0, -0.5], (len(SCENARIOS), 1)), atol=0.1)
