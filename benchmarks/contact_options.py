@@ -1,8 +1,9 @@
 """Cheaper contacts with the same physics: each contact option's scene facts and env speed.
 
-For each option (a set of ``EnvConfig`` fields, ``OPTIONS``) and MJX implementation, one
-batch of envs runs a fixed script through the env's own jitted step, and the scene's facts
-are read from it (the criteria are those of tests/test_env.py):
+For each option (a set of ``EnvConfig`` fields, ``OPTIONS``) and MJX implementation, a
+batch of ``--batch`` envs runs a fixed script (``fact_batch()`` envs, repeated to fill the
+batch) through the env's own jitted step, and the scene's facts are read from its first
+copy (the criteria are those of tests/test_env.py):
 
   * aligned peg enters: pegs within the clearance of the hole axis are inserted after 8
     downward steps, pegs further off are not;
@@ -14,9 +15,10 @@ are read from it (the criteria are those of tests/test_env.py):
     the clearance (the probe that rejected 4 solver iterations);
   * settle error: a free-space step lands within 0.1 mm of its target.
 
-Then the same env's agent steps/s at ``--batch`` envs (random actions that press down more
-than they lift, as in benchmarks/env_throughput.py), after a warm-up pass. The JSON is
-written after every option, so a time cap (``--time-cap-s``) leaves the finished ones.
+Then the same compiled step's agent steps/s at the same batch (training tasks, random
+actions that press down more than they lift, as in benchmarks/env_throughput.py), after a
+warm-up pass: one compile per option and implementation. The JSON is written after every
+option, so a time cap (``--time-cap-s``) leaves the finished ones.
 
   python -m benchmarks.contact_options --batch 25 --steps 5 \\
       --out benchmarks/results/archive/contact_options_cpu.json
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 
@@ -41,16 +44,16 @@ from mjx_pih.env_config import MJX_IMPLS, EnvConfig
 MM = 1e-3
 
 # Each option: the EnvConfig fields it changes from the default.
-OPTIONS = {
+OPTIONS = {  # in the order they run, so a time cap drops the least likely last
     "default": {},
     "corners": {"peg_collision": "corners"},
     "max_contacts_8": {"max_contact_points": 8},
     "corners_max_contacts_8": {"peg_collision": "corners", "max_contact_points": 8},
+    "solver_6_4": {"solver_iterations": 6, "ls_iterations": 4},
+    "substeps_11": {"substeps_per_phase": 11},
     "elliptic": {"cone": "elliptic"},
     "cg": {"solver": "cg"},
     "euler": {"integrator": "euler"},
-    "solver_6_4": {"solver_iterations": 6, "ls_iterations": 4},
-    "substeps_11": {"substeps_per_phase": 11},
     "substeps_10": {"substeps_per_phase": 10},
 }
 
@@ -71,8 +74,8 @@ def fact_batch() -> int:
     return len(SCENARIOS_MM) + 1 + PROBE_ENVS
 
 
-def _script(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Tasks (envs, 3) and actions (steps, envs, 3) of the facts script."""
+def _script(batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Tasks (batch, 3) and actions (steps, batch, 3): the facts script's envs, repeated."""
     rng = np.random.default_rng(seed)
     n_s = len(SCENARIOS_MM)
     probe_xy = rng.uniform(-0.3, 0.3, (PROBE_ENVS, 2))  # within clearance: goes in
@@ -88,7 +91,8 @@ def _script(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     pushes = np.concatenate([rng.uniform(-1, 1, (steps - 6, PROBE_ENVS, 2)),
                              rng.uniform(-0.2, 0.0, (steps - 6, PROBE_ENVS, 1))], axis=-1)
     actions[6:, probe] = pushes
-    return tasks, actions
+    copies = np.arange(batch) % len(tasks)
+    return tasks[copies], actions[:, copies]
 
 
 def warp_overflow(data) -> int:
@@ -115,27 +119,32 @@ def contacts_in_use(data) -> int:
     return int(jnp.sum(impl.contact.dist < 0))  # MJX's JAX keeps every candidate
 
 
-def scene_facts(env: PegInHoleEnv, step) -> dict:
-    """Run the facts script through ``step`` (jit(vmap(env.step))) and read the facts."""
+def scene_facts(env: PegInHoleEnv, step, batch: int) -> dict:
+    """Run the facts script at ``batch`` envs through ``step`` (jit(vmap(env.step))) and
+    read the facts from its first copy; ``first_step_s`` is mostly the step's compile."""
     config = env.config
-    tasks, actions = _script()
+    tasks, actions = _script(batch)
+    n_f = fact_batch()
     n_s = len(SCENARIOS_MM)
-    free, probe = n_s, slice(n_s + 1, None)
-    keys = jax.random.split(jax.random.PRNGKey(0), len(tasks))
+    free, probe = n_s, slice(n_s + 1, n_f)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
     state = jax.jit(jax.vmap(env.reset_task))(keys, jnp.asarray(tasks))
-    obs = [np.asarray(state.obs)]
+    obs = [np.asarray(state.obs)[:n_f]]
     wrench, success, contacts = None, None, []
-    resets, overflow = 0.0, 0
+    resets, overflow, first_step_s = 0.0, 0, 0.0
     for t, action in enumerate(actions):
-        state = step(state, jnp.asarray(action))
-        obs.append(np.asarray(state.obs))
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(step(state, jnp.asarray(action)))
+        first_step_s = first_step_s or time.perf_counter() - t0
+        obs.append(np.asarray(state.obs)[:n_f])
         contacts.append(contacts_in_use(state.pipeline_state))
         overflow |= warp_overflow(state.pipeline_state)
         resets += float(np.asarray(state.metrics["nonfinite_reset"]).sum())
         if t == DOWN_STEPS - 1:
-            success = np.asarray(state.info["success"]).astype(bool)
-            wrench = np.asarray(state.info["force_torque"] - state.info["ft_bias"])
-    obs = np.asarray(obs) / MM  # (steps + 1, envs, 3), mm
+            success = np.asarray(state.info["success"])[:n_f].astype(bool)
+            wrench = np.asarray(state.info["force_torque"] - state.info["ft_bias"])[:n_f]
+    obs = np.asarray(obs) / MM  # (steps + 1, fact envs, 3), mm
+    tasks = tasks[:n_f]
     pressed = obs[DOWN_STEPS]
     pushed = obs[DOWN_STEPS + 1] - pressed
     blocked = ~INSERTS
@@ -156,7 +165,7 @@ def scene_facts(env: PegInHoleEnv, step) -> dict:
         "probe_max_move_mm": round(float(probe_moves.max()), 4),
         "probe_max_off_axis_mm": round(float(off_axis.max()), 4),
         "nonfinite_resets": resets,
-        "contacts_per_env_mean": float(np.mean(contacts)) / len(tasks),
+        "contacts_per_env_mean": float(np.mean(contacts)) / batch,
         "contacts_in_batch_max": int(np.max(contacts)),
         "warp_overflow": overflow_names(overflow),
     }
@@ -178,24 +187,23 @@ def scene_facts(env: PegInHoleEnv, step) -> dict:
         # Iteration limits are the solver's budget; a full contact or row buffer loses contacts.
         "no_buffer_overflow": not set(facts["warp_overflow"]) - {"ITERATIONS", "LS_ITERATIONS"},
     }
-    return {"facts": facts, "checks": checks, "all_hold": all(checks.values())}
+    return {"facts": facts, "checks": checks, "all_hold": all(checks.values()),
+            "first_step_s": first_step_s}
 
 
 def throughput(env: PegInHoleEnv, step, batch: int, steps: int, seed: int = 0) -> dict:
-    """Agent steps/s of ``step`` at ``batch`` envs on training tasks, after a warm-up pass."""
+    """Agent steps/s of ``step`` (compiled for ``batch`` envs by the facts script) on
+    training tasks, after a warm-up pass."""
     tasks = jnp.asarray(tasks_lib.training_tasks(env.config, batch, seed=seed))
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     state = jax.jit(jax.vmap(env.reset_task))(keys, tasks)
     actions = jax.random.uniform(jax.random.PRNGKey(seed + 1), (steps, batch, 3),
                                  minval=jnp.array([-1.0, -1.0, -1.0]),
                                  maxval=jnp.array([1.0, 1.0, 0.5]))
-    t0 = time.perf_counter()
-    compiled = step.lower(state, actions[0]).compile()
-    compile_s = time.perf_counter() - t0
 
     def run(state):
         for t in range(steps):
-            state = compiled(state, actions[t])
+            state = step(state, actions[t])
         return state
 
     jax.block_until_ready(run(state))  # warm-up pass
@@ -203,7 +211,6 @@ def throughput(env: PegInHoleEnv, step, batch: int, steps: int, seed: int = 0) -
     final = jax.block_until_ready(run(state))
     seconds = time.perf_counter() - t0
     return {"batch": batch, "steps": steps, "env_agent_steps_per_s": batch * steps / seconds,
-            "compile_s": compile_s,
             "nonfinite_resets": float(np.asarray(final.metrics["nonfinite_reset"]).sum())}
 
 
@@ -220,13 +227,10 @@ def measure_option(fields: dict, impl: str, batch: int, steps: int) -> dict:
     row: dict = {}
     try:
         t0 = time.perf_counter()
-        env = PegInHoleEnv(option_config(fields, impl, fact_batch()))
+        env = PegInHoleEnv(option_config(fields, impl, batch))
         step = jax.jit(jax.vmap(env.step))
-        row.update(scene_facts(env, step))
+        row.update(scene_facts(env, step, batch))
         row["facts_s"] = time.perf_counter() - t0
-        if batch != fact_batch() and impl == "warp":  # the contact buffer is sized per batch
-            env = PegInHoleEnv(option_config(fields, impl, batch))
-            step = jax.jit(jax.vmap(env.step))
         row["throughput"] = throughput(env, step, batch, steps)
     except BackendUnavailable as err:
         row["error"] = f"BackendUnavailable: {err}"
@@ -242,8 +246,7 @@ def main(argv=None) -> int:
     parser.add_argument("--impl", nargs="+", default=["jax"],
                         help=f"MJX implementations, of {list(MJX_IMPLS)}")
     parser.add_argument("--batch", type=int, default=fact_batch(),
-                        help=f"envs for the steps/s (default {fact_batch()}, the facts batch, "
-                             "which needs no second compile)")
+                        help=f"envs of the facts script and the steps/s (>= {fact_batch()})")
     parser.add_argument("--steps", type=int, default=5, help="agent steps timed")
     parser.add_argument("--time-cap-s", type=float, default=0.0,
                         help="start no option after this many seconds (0: no cap); the JSON "
@@ -259,13 +262,16 @@ def main(argv=None) -> int:
     bad = [i for i in args.impl if i not in MJX_IMPLS]
     if bad:
         parser.error(f"unknown --impl {bad}; expected some of {list(MJX_IMPLS)}")
-    if args.batch < 1 or args.steps < 1 or args.time_cap_s < 0:
-        parser.error("--batch and --steps must be >= 1, --time-cap-s >= 0")
+    if args.batch < fact_batch() or args.steps < 1 or args.time_cap_s < 0:
+        parser.error(f"--batch must be >= {fact_batch()} (the facts script's envs), --steps "
+                     ">= 1, --time-cap-s >= 0")
 
     start = time.perf_counter()
     result = run_header("contact_options", "benchmarks.contact_options", argv, args.commit)
     if args.device_label:
         result["device"] = args.device_label
+    # A shared host's load makes its steps/s comparable only within one run.
+    result["load_average_at_start"] = list(os.getloadavg())
     result.update({"batch": args.batch, "steps": args.steps, "fact_batch": fact_batch(),
                    "options": {name: OPTIONS[name] for name in args.options},
                    "results": {impl: {} for impl in args.impl}, "skipped": []})
@@ -284,10 +290,12 @@ def main(argv=None) -> int:
                       f" agent steps/s at {args.batch}; facts "
                       f"{'hold' if row['all_hold'] else 'FAIL: ' + ', '.join(failed)}; wall "
                       f"{row['facts']['wall_stop_x_mm']} mm, settle "
-                      f"{row['facts']['settle_error_mm']} mm", flush=True)
+                      f"{row['facts']['settle_error_mm']} mm; first step (compile) "
+                      f"{row['first_step_s']:.1f} s", flush=True)
             result["elapsed_s"] = time.perf_counter() - start
             write_result(args.out, result)
     result["elapsed_s"] = time.perf_counter() - start
+    result["load_average_at_end"] = list(os.getloadavg())
     write_result(args.out, result)
     return 0
 
