@@ -191,9 +191,10 @@ def scene_facts(env: PegInHoleEnv, step, batch: int) -> dict:
             "first_step_s": first_step_s}
 
 
-def throughput(env: PegInHoleEnv, step, batch: int, steps: int, seed: int = 0) -> dict:
+def throughput(env: PegInHoleEnv, step, batch: int, steps: int, repeats: int = 3,
+               seed: int = 0) -> dict:
     """Agent steps/s of ``step`` (compiled for ``batch`` envs by the facts script) on
-    training tasks, after a warm-up pass."""
+    training tasks: the best of ``repeats`` timed passes after a warm-up pass."""
     tasks = jnp.asarray(tasks_lib.training_tasks(env.config, batch, seed=seed))
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     state = jax.jit(jax.vmap(env.reset_task))(keys, tasks)
@@ -207,10 +208,13 @@ def throughput(env: PegInHoleEnv, step, batch: int, steps: int, seed: int = 0) -
         return state
 
     jax.block_until_ready(run(state))  # warm-up pass
-    t0 = time.perf_counter()
-    final = jax.block_until_ready(run(state))
-    seconds = time.perf_counter() - t0
-    return {"batch": batch, "steps": steps, "env_agent_steps_per_s": batch * steps / seconds,
+    passes = []
+    for _ in range(repeats):  # the best pass: a shared host's load only slows one down
+        t0 = time.perf_counter()
+        final = jax.block_until_ready(run(state))
+        passes.append(batch * steps / (time.perf_counter() - t0))
+    return {"batch": batch, "steps": steps, "env_agent_steps_per_s": max(passes),
+            "passes_agent_steps_per_s": passes,
             "nonfinite_resets": float(np.asarray(final.metrics["nonfinite_reset"]).sum())}
 
 
@@ -220,7 +224,7 @@ def option_config(fields: dict, impl: str, batch: int) -> EnvConfig:
                                warp_naconmax=WARP_CONTACTS_PER_ENV * batch)
 
 
-def measure_option(fields: dict, impl: str, batch: int, steps: int) -> dict:
+def measure_option(fields: dict, impl: str, batch: int, steps: int, repeats: int = 3) -> dict:
     """Facts and speed of one option on one implementation (an error entry if it cannot run)."""
     if impl == "warp" and warp_missing():
         return {"error": f"BackendUnavailable: {warp_missing()}"}
@@ -231,7 +235,7 @@ def measure_option(fields: dict, impl: str, batch: int, steps: int) -> dict:
         step = jax.jit(jax.vmap(env.step))
         row.update(scene_facts(env, step, batch))
         row["facts_s"] = time.perf_counter() - t0
-        row["throughput"] = throughput(env, step, batch, steps)
+        row["throughput"] = throughput(env, step, batch, steps, repeats)
     except BackendUnavailable as err:
         row["error"] = f"BackendUnavailable: {err}"
     except Exception as err:  # noqa: BLE001 - one failing backend must not lose the others
@@ -247,7 +251,8 @@ def main(argv=None) -> int:
                         help=f"MJX implementations, of {list(MJX_IMPLS)}")
     parser.add_argument("--batch", type=int, default=fact_batch(),
                         help=f"envs of the facts script and the steps/s (>= {fact_batch()})")
-    parser.add_argument("--steps", type=int, default=5, help="agent steps timed")
+    parser.add_argument("--steps", type=int, default=5, help="agent steps per timed pass")
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes (the best counts)")
     parser.add_argument("--time-cap-s", type=float, default=0.0,
                         help="start no option after this many seconds (0: no cap); the JSON "
                              "holds what finished")
@@ -262,9 +267,9 @@ def main(argv=None) -> int:
     bad = [i for i in args.impl if i not in MJX_IMPLS]
     if bad:
         parser.error(f"unknown --impl {bad}; expected some of {list(MJX_IMPLS)}")
-    if args.batch < fact_batch() or args.steps < 1 or args.time_cap_s < 0:
+    if args.batch < fact_batch() or min(args.steps, args.repeats) < 1 or args.time_cap_s < 0:
         parser.error(f"--batch must be >= {fact_batch()} (the facts script's envs), --steps "
-                     ">= 1, --time-cap-s >= 0")
+                     "and --repeats >= 1, --time-cap-s >= 0")
 
     start = time.perf_counter()
     result = run_header("contact_options", "benchmarks.contact_options", argv, args.commit)
@@ -272,7 +277,8 @@ def main(argv=None) -> int:
         result["device"] = args.device_label
     # A shared host's load makes its steps/s comparable only within one run.
     result["load_average_at_start"] = list(os.getloadavg())
-    result.update({"batch": args.batch, "steps": args.steps, "fact_batch": fact_batch(),
+    result.update({"batch": args.batch, "steps": args.steps, "repeats": args.repeats,
+                   "fact_batch": fact_batch(),
                    "options": {name: OPTIONS[name] for name in args.options},
                    "results": {impl: {} for impl in args.impl}, "skipped": []})
     for name in args.options:
@@ -280,7 +286,7 @@ def main(argv=None) -> int:
             if args.time_cap_s and time.perf_counter() - start > args.time_cap_s:
                 result["skipped"].append(f"{name}/{impl}")
                 continue
-            row = measure_option(OPTIONS[name], impl, args.batch, args.steps)
+            row = measure_option(OPTIONS[name], impl, args.batch, args.steps, args.repeats)
             result["results"][impl][name] = row
             if "error" in row:
                 print(f"{name:>24} {impl}: {row['error']}", flush=True)

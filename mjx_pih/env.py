@@ -38,7 +38,12 @@ class PegInHoleEnv(Env):
         self._warp = config.mjx_impl == "warp"
         if self._warp:
             check_warp()
-            self.mjx_model = quiet_solver_limits(mjx.put_model(self.mj_model, impl="warp"))
+            try:
+                model = mjx.put_model(self.mj_model, impl="warp")
+            except (AssertionError, RuntimeError) as err:  # MJX's word for a device it refuses
+                raise BackendUnavailable(f"EnvConfig.mjx_impl='warp' cannot run on "
+                                         f"{jax.devices()[0]}: {err}") from None
+            self.mjx_model = quiet_solver_limits(model)
             # MuJoCo Warp allocates its data from the host model, with one contact buffer
             # for every world of a batch and constraint rows per world: built once here.
             # Twice MJX-JAX's rows: Warp's box-box returns up to 8 contacts, JAX's 4.
@@ -257,7 +262,7 @@ def warp_missing() -> str | None:
     try:
         import mujoco.mjx.warp as mjx_warp
     except ImportError as err:  # an MJX without Warp support
-        return f"mujoco.mjx.warp is not importable ({err}); MJX >= 3.3 has it"
+        return f"mujoco.mjx.warp is not importable ({err}); MJX 4.1 has it"
     if not mjx_warp.WARP_INSTALLED:
         return "the warp-lang package is not installed (pip install 'mujoco-mjx[warp]')"
     if mjx_warp.mujoco_warp is None:

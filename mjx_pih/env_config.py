@@ -201,10 +201,11 @@ class EnvConfig:
     mjx_impl: str = "jax"
     """MJX implementation: 'jax' (MJX's own) or 'warp' (MuJoCo Warp; needs the warp-lang
     package, and runs on a CUDA GPU or, slowly, the CPU)."""
-    warp_naconmax: int = 16 * 16384
+    warp_naconmax: int = 32 * 16384
     """MuJoCo Warp: contact slots for all envs of a batch together (one buffer for every
-    world); must be >= envs × contacts per env (16 for the box peg, 16 for the corners),
-    or contacts beyond it are dropped."""
+    world). Size it as envs × 32 (4 walls × the 8 contacts Warp's box-box can return): a
+    full buffer drops contacts (flagged in ``data._impl.overflow``). The default fits
+    16 384 envs; the benchmarks size it per batch."""
     ft_noise_std: tuple[float, float] = (0.05, 0.002)
     """Per-reading Gaussian noise std of the F/T sensor: (force N, torque N·m)."""
     ft_bias_std: tuple[float, float] = (0.1, 0.004)

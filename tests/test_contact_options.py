@@ -84,7 +84,7 @@ def test_corner_contacts_keep_the_scene_facts(tmp_path):
     """The corner spheres pass every fact of the default scene; a missing Warp is an entry."""
     out = tmp_path / "options.json"
     assert contact_options.main(["--options", "corners", "--impl", "jax", "warp",
-                                 "--steps", "1", "--out", str(out)]) == 0
+                                 "--steps", "1", "--repeats", "1", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     row = result["results"]["jax"]["corners"]
     assert row["all_hold"], row["checks"]
