@@ -196,8 +196,9 @@ class EnvConfig:
     corner_radius_mm: float = 0.5
     """Radius of the corner spheres of ``peg_collision='corners'``."""
     max_contact_points: int = 0
-    """0: every contact the collision functions return; n > 0: MJX (JAX implementation)
-    keeps the n deepest per step, so the solver sees fewer constraint rows."""
+    """0: every contact the collision functions return; n > 0: MJX's JAX implementation
+    keeps the n deepest per step, so the solver sees fewer constraint rows (MuJoCo Warp
+    ignores it: it keeps only contacts that touch)."""
     mjx_impl: str = "jax"
     """MJX implementation: 'jax' (MJX's own) or 'warp' (MuJoCo Warp; needs the warp-lang
     package, and runs on a CUDA GPU or, slowly, the CPU)."""
