@@ -184,8 +184,8 @@ def test_step_motion_matches_kinematics(fns):
     np.testing.assert_allclose(nxt.info["motion_to_hole"], expected.sum(1), atol=1e-7)
 
 
-def test_nonfinite_env_is_reset_and_counted(fns):
-    reset, step = fns
+def test_nonfinite_env_is_reset_and_counted(physics):
+    reset, step = physics[1]
     tasks = _tasks(SCENARIOS)
     state = reset(jax.random.split(jax.random.PRNGKey(2), len(SCENARIOS)), tasks)
     state = step(state, jnp.tile(jnp.array([[0.5, 0.5, -1.0]]), (len(SCENARIOS), 1)))
