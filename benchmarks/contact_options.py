@@ -38,7 +38,13 @@ import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
-from mjx_pih.env import BackendUnavailable, PegInHoleEnv, warp_missing
+from mjx_pih.env import (
+    BackendUnavailable,
+    PegInHoleEnv,
+    overflow_names,
+    warp_missing,
+    warp_overflow,
+)
 from mjx_pih.env_config import MJX_IMPLS, EnvConfig
 
 MM = 1e-3
@@ -93,22 +99,6 @@ def _script(batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     actions[6:, probe] = pushes
     copies = np.arange(batch) % len(tasks)
     return tasks[copies], actions[:, copies]
-
-
-def warp_overflow(data) -> int:
-    """MuJoCo Warp's overflow flags of the batch OR-ed together (0 on MJX's JAX)."""
-    flags = getattr(data._impl, "overflow", None)
-    return int(np.bitwise_or.reduce(np.asarray(flags).reshape(-1))) if flags is not None else 0
-
-
-def overflow_names(flags: int) -> list[str]:
-    """The names of the set bits of MuJoCo Warp's OverflowType."""
-    if not flags:
-        return []
-    from mujoco.mjx.third_party.mujoco_warp import OverflowType
-
-    return [f.name for f in OverflowType if f.value and f.value & flags
-            and f.value & (f.value - 1) == 0]
 
 
 def contacts_in_use(data) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
-from mjx_pih.env import PegInHoleEnv, warp_missing
+from mjx_pih.env import PegInHoleEnv, overflow_names, warp_missing, warp_overflow
 from mjx_pih.env_config import MJX_IMPLS, EnvConfig
 from mjx_pih.scene import cpsh_model
 
@@ -173,6 +173,9 @@ def measure_batch(config: EnvConfig, batch: int, steps: int) -> dict:
         "bare_compile_s": bare_compile,
         "nonfinite_resets": resets,
         "success_fraction_after_run": float(final.info["success"].mean()),
+        # MuJoCo Warp ORs its flags into the data as it steps: a full contact or row
+        # buffer (NARROWPHASE, NEFC) dropped contacts somewhere in the run.
+        "warp_overflow": overflow_names(warp_overflow(final.pipeline_state)),
     }
 
 

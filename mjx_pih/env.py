@@ -294,6 +294,22 @@ def quiet_solver_limits(model):
         _impl=opt.replace(warn_overflow=int(opt.warn_overflow) & ~int(limits))))
 
 
+def warp_overflow(data: mjx.Data) -> int:
+    """MuJoCo Warp's overflow flags of a batch's data, OR-ed over its envs (0 on MJX's JAX)."""
+    flags = getattr(data._impl, "overflow", None)
+    return int(np.bitwise_or.reduce(np.asarray(flags).reshape(-1))) if flags is not None else 0
+
+
+def overflow_names(flags: int) -> list[str]:
+    """The names of the flags set in ``flags`` (MuJoCo Warp's ``OverflowType`` bits)."""
+    if not flags:
+        return []
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+    return [f.name for f in OverflowType if f.value and f.value & flags
+            and f.value & (f.value - 1) == 0]
+
+
 def constraint_rows(model) -> int:
     """Constraint rows one env can need at most: what MJX's JAX implementation allocates
     (every contact its collision functions can return, plus joint limits)."""
