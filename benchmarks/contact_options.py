@@ -5,22 +5,25 @@ batch of ``--batch`` envs runs a fixed script (``fact_batch()`` envs, repeated t
 batch) through the env's own jitted step, and the scene's facts are read from its first
 copy (the criteria are those of tests/test_env.py):
 
-  * aligned peg enters: pegs within the clearance of the hole axis are inserted after 8
-    downward steps, pegs further off are not;
-  * offset peg rests on top: those rest on the plate (z within 0.2 mm of the surface), read
-    3-5 N upward on the wrist;
+  * aligned peg enters: pegs up to 0.6 mm off the hole axis (the clearance, and 0.1 mm
+    of compliance) are inserted after 8 downward steps, pegs 0.7 mm and more off are not;
+  * offset peg rests on top: pegs 1 mm and more off rest on the plate (z within 0.2 mm of
+    the surface), reading 3-5 N upward on the wrist;
   * walls stop a sideways push at the clearance: a full +x step of the centred, inserted
     peg moves it by (0.3, 0.55] mm; on the plate the same step slides the full 2 mm;
   * random sideways pushes inside the hole never move the peg more than a step nor out of
     the clearance (the probe that rejected 4 solver iterations);
   * settle error: a free-space step lands within 0.1 mm of its target.
 
+Besides, host-side in classic MuJoCo (``classic_facts``): the capture range and, in the
+orientation variant, where a peg ends on holes turned by 0-15°, each as the default scene's.
+
 Then the same compiled step's agent steps/s at the same batch (training tasks, random
 actions that press down more than they lift, as in benchmarks/env_throughput.py), after a
 warm-up pass: one compile per option and implementation. The JSON is written after every
 option, so a time cap (``--time-cap-s``) leaves the finished ones.
 
-  python -m benchmarks.contact_options --batch 25 --steps 5 \\
+  python -m benchmarks.contact_options --impl jax warp --steps 5 --device-label CPU \\
       --out benchmarks/results/archive/contact_options_cpu.json
 """
 
@@ -28,14 +31,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
+from benchmarks import env_throughput
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import (
@@ -46,6 +52,7 @@ from mjx_pih.env import (
     warp_overflow,
 )
 from mjx_pih.env_config import MJX_IMPLS, EnvConfig
+from mjx_pih.scene import cpsh_model
 
 MM = 1e-3
 
@@ -64,9 +71,15 @@ OPTIONS = {  # in the order they run, so a time cap drops the least likely last
 }
 
 # Hole offsets (mm) of the insertion scenarios; within the 0.5 mm clearance the peg goes in.
-SCENARIOS_MM = np.array([[0.0, 0.0], [0.3, -0.2], [1.0, 0.0], [2.0, 2.0],
-                         [0.0, -3.0], [4.0, 4.0], [-1.5, 0.5], [10.0, 0.0]])
-INSERTS = np.array([True, True, False, False, False, False, False, False])
+# 0.6 mm (in by compliance) and 0.7 mm bound the default scene's capture range; a peg
+# 0.7 mm off jams part way in (3.4 mm down after 8 steps), so only pegs 1 mm and more off
+# count as resting on the plate.
+SCENARIOS_MM = np.array([[0.0, 0.0], [0.3, -0.2], [0.6, 0.0], [1.0, 0.0], [2.0, 2.0],
+                         [0.0, -3.0], [4.0, 4.0], [-1.5, 0.5], [-0.7, 0.0], [10.0, 0.0]])
+INSERTS = np.array([True, True, True, False, False, False, False, False, False, False])
+ON_PLATE = ~INSERTS & (np.abs(SCENARIOS_MM).max(axis=1) >= 1.0)
+# Hole yaw errors of the classic-MuJoCo yaw facts (the peg starts at yaw 0).
+YAW_DEG = (0.0, 3.0, 5.0, 6.0, 7.0, 8.0, 10.0, 15.0)
 PROBE_ENVS = 16
 DOWN_STEPS = 8  # 10 mm start height: 5 steps to the surface, 3 more pressing / inserting
 PROBE_STEPS = 12
@@ -137,7 +150,7 @@ def scene_facts(env: PegInHoleEnv, step, batch: int) -> dict:
     tasks = tasks[:n_f]
     pressed = obs[DOWN_STEPS]
     pushed = obs[DOWN_STEPS + 1] - pressed
-    blocked = ~INSERTS
+    blocked = ON_PLATE
     free_moved = obs[1, free] - obs[0, free]
     settle = float(np.max(np.abs(free_moved - FREE_ACTION * config.max_step_mm)))
     in_hole = obs[6:, probe]
@@ -208,22 +221,67 @@ def throughput(env: PegInHoleEnv, step, batch: int, steps: int, repeats: int = 3
             "nonfinite_resets": float(np.asarray(final.metrics["nonfinite_reset"]).sum())}
 
 
+def classic_facts(config: EnvConfig) -> dict:
+    """Capture range and yaw tolerance of ``config``'s scene in classic MuJoCo (host-side;
+    the same physics as MJX's JAX implementation to ~1e-5 mm, without MJX-only fields such
+    as ``max_contact_points``).
+
+    Yaw: the orientation variant's peg, 8 downward steps onto a hole turned by each of
+    ``YAW_DEG``; each ends 'in' (past the success depth), 'plate' (within 0.1 mm of the
+    surface, as tests/test_env_orientation.py asks of a misaligned peg) or 'jammed' between.
+    """
+    facts = env_throughput.scene_facts(config)
+    yaw_config = dataclasses.replace(config, variant="orientation")
+    model = cpsh_model(yaw_config)
+    data = mujoco.MjData(model)
+    down = np.array([0.0, 0.0, -config.max_step_mm * MM])
+    depths, states = [], []
+    for deg in YAW_DEG:
+        mujoco.mj_resetData(model, data)
+        half = math.radians(deg) / 2
+        data.mocap_quat[0] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        data.qpos[:3] = [0.0, 0.0, config.start_height_mm * MM]
+        data.ctrl[:] = data.qpos
+        mujoco.mj_forward(model, data)
+        for _ in range(DOWN_STEPS):
+            env_throughput._act(model, data, down, config.substeps_per_phase)
+        z = data.qpos[2] / MM
+        depths.append(round(float(z), 4))
+        states.append("in" if z <= -config.success_depth_mm else
+                      "plate" if abs(z) <= 0.1 else "jammed")
+    return {"capture_range_mm": facts["capture_range_mm"],
+            "rest_height_on_plate_mm": facts["rest_height_on_plate_mm"],
+            "yaw_deg": list(YAW_DEG), "yaw_depth_mm": depths, "yaw_outcome": states}
+
+
 def option_config(fields: dict, impl: str, batch: int) -> EnvConfig:
     """The default EnvConfig with ``fields`` changed, on ``impl`` sized for ``batch`` envs."""
     return dataclasses.replace(EnvConfig(), **fields, mjx_impl=impl,
                                warp_naconmax=WARP_CONTACTS_PER_ENV * batch)
 
 
-def measure_option(fields: dict, impl: str, batch: int, steps: int, repeats: int = 3) -> dict:
-    """Facts and speed of one option on one implementation (an error entry if it cannot run)."""
+def measure_option(fields: dict, impl: str, batch: int, steps: int, repeats: int = 3,
+                   reference: dict | None = None) -> dict:
+    """Facts and speed of one option on one implementation (an error entry if it cannot run).
+
+    ``reference``: the default scene's ``classic_facts``; the option's must match them."""
     if impl == "warp" and warp_missing():
         return {"error": f"BackendUnavailable: {warp_missing()}"}
     row: dict = {}
+    if reference is not None:
+        classic = classic_facts(dataclasses.replace(EnvConfig(), **fields))
+        row["classic"] = classic
+        row["classic_checks"] = {
+            "capture_range_as_default": bool(classic["capture_range_mm"]
+                                             == reference["capture_range_mm"]),
+            "yaw_outcomes_as_default": classic["yaw_outcome"] == reference["yaw_outcome"]}
     try:
         t0 = time.perf_counter()
         env = PegInHoleEnv(option_config(fields, impl, batch))
         step = jax.jit(jax.vmap(env.step))
         row.update(scene_facts(env, step, batch))
+        if "classic_checks" in row:
+            row["all_hold"] = row["all_hold"] and all(row["classic_checks"].values())
         row["facts_s"] = time.perf_counter() - t0
         row["throughput"] = throughput(env, step, batch, steps, repeats)
     except BackendUnavailable as err:
@@ -271,17 +329,22 @@ def main(argv=None) -> int:
                    "fact_batch": fact_batch(),
                    "options": {name: OPTIONS[name] for name in args.options},
                    "results": {impl: {} for impl in args.impl}, "skipped": []})
+    # The default scene's classic facts: what every option must keep (host-side, fast).
+    reference = classic_facts(EnvConfig())
+    result["default_classic_facts"] = reference
     for name in args.options:
         for impl in args.impl:
             if args.time_cap_s and time.perf_counter() - start > args.time_cap_s:
                 result["skipped"].append(f"{name}/{impl}")
                 continue
-            row = measure_option(OPTIONS[name], impl, args.batch, args.steps, args.repeats)
+            row = measure_option(OPTIONS[name], impl, args.batch, args.steps, args.repeats,
+                                 reference)
             result["results"][impl][name] = row
             if "error" in row:
                 print(f"{name:>24} {impl}: {row['error']}", flush=True)
             else:
-                failed = [k for k, ok in row["checks"].items() if not ok]
+                failed = [k for k, ok in {**row["checks"], **row["classic_checks"]}.items()
+                          if not ok]
                 print(f"{name:>24} {impl}: {row['throughput']['env_agent_steps_per_s']:10,.0f}"
                       f" agent steps/s at {args.batch}; facts "
                       f"{'hold' if row['all_hold'] else 'FAIL: ' + ', '.join(failed)}; wall "

@@ -193,8 +193,11 @@ class EnvConfig:
     yaws and the walls are vertical, so its bottom corners are the first to touch: the
     hole is convex, so a peg whose four corners are over it fits; the spheres round the
     corners by ``corner_radius_mm``."""
-    corner_radius_mm: float = 0.5
-    """Radius of the corner spheres of ``peg_collision='corners'``."""
+    corner_radius_mm: float = 0.1
+    """Radius of the corner spheres of ``peg_collision='corners'``. A rounded corner on the
+    hole's edge is a chamfer: at 0.5 mm a peg 0.9 mm off the axis slid in (the box: 0.6)
+    and one on a hole turned 10° sank 2.1 mm; at 0.1 mm both are as the box's
+    (benchmarks/contact_options.py, ``classic_facts``)."""
     max_contact_points: int = 0
     """0: every contact the collision functions return; n > 0: MJX's JAX implementation
     keeps the n deepest per step, so the solver sees fewer constraint rows (MuJoCo Warp

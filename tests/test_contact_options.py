@@ -52,6 +52,15 @@ def test_option_fields_reach_the_model():
     assert model.numeric_data[model.numeric_adr[numeric]] == 8
 
 
+def test_large_corner_spheres_chamfer_the_peg():
+    """0.5 mm corner spheres let a peg 0.9 mm off the axis slide in (the box: 0.6 mm)."""
+    box = contact_options.classic_facts(EnvConfig())
+    rounded = contact_options.classic_facts(
+        EnvConfig(peg_collision="corners", corner_radius_mm=0.5))
+    assert rounded["capture_range_mm"] > box["capture_range_mm"]
+    assert rounded["yaw_outcome"] != box["yaw_outcome"]
+
+
 def test_corner_spheres_touch_for_the_peg_and_keep_its_mass():
     box, corners = cpsh_model(EnvConfig()), cpsh_model(EnvConfig(peg_collision="corners"))
     assert _colliding(corners) == ["wall_xp", "wall_xn", "wall_yp", "wall_yn"] + [
@@ -59,7 +68,7 @@ def test_corner_spheres_touch_for_the_peg_and_keep_its_mass():
     np.testing.assert_array_equal(corners.body_mass, box.body_mass)
     np.testing.assert_array_equal(corners.body_inertia, box.body_inertia)
     peg = mujoco.mj_name2id(corners, mujoco.mjtObj.mjOBJ_GEOM, "peg")
-    half, r = corners.geom_size[peg][0], 0.5e-3
+    half, r = corners.geom_size[peg][0], EnvConfig().corner_radius_mm * 1e-3
     for i in range(4):
         g = mujoco.mj_name2id(corners, mujoco.mjtObj.mjOBJ_GEOM, f"peg_corner_{i}")
         # Tangent to the peg's bottom face and both side faces at its corner.
@@ -88,9 +97,12 @@ def test_corner_contacts_keep_the_scene_facts(tmp_path):
     result = json.loads(out.read_text())
     row = result["results"]["jax"]["corners"]
     assert row["all_hold"], row["checks"]
-    # The spheres rest the peg on the plate and stop it at the wall as the box does.
+    # The spheres rest the peg on the plate and stop it at the wall as the box does, and
+    # they capture and block offset and turned pegs as the box does.
     assert abs(row["facts"]["wall_stop_x_mm"] - 0.5) < 0.05
     assert max(abs(z) for z in row["facts"]["rest_height_on_plate_mm"]) < 0.2
+    assert row["classic_checks"] == {"capture_range_as_default": True,
+                                     "yaw_outcomes_as_default": True}
     assert row["throughput"]["env_agent_steps_per_s"] > 0
     warp = result["results"]["warp"]["corners"]
     if warp_missing():
