@@ -182,9 +182,14 @@ def rates(state, run: int, done: int, train_s: float) -> dict:
             "grad_steps_per_s_per_seed": grad_steps / train_s}
 
 
-def sac_curve(env, base, task, iterations, trials, key):
-    """SAC from scratch on one task: success of the deterministic policy after each iteration."""
-    config = dataclasses.replace(sac_from_scratch("m", **base), iterations=iterations)
+SAC_REWARDS = {"m": ("sac", ""), "r": ("sac_r", " (reward r)")}
+"""SAC from scratch's reward → where a setting keeps its runs and its claim's suffix."""
+
+
+def sac_curve(env, base, task, iterations, trials, key, reward="m"):
+    """SAC from scratch on one task with reward ``reward`` (m or r): success of the
+    deterministic policy after each iteration."""
+    config = dataclasses.replace(sac_from_scratch(reward, **base), iterations=iterations)
     length = env.config.episode_length
     tasks = jnp.asarray(task)[None]
 
@@ -251,17 +256,21 @@ def _claims(setting, data, curves, instance, level):
         mr, mpv = at("MR", "test", "single"), at("MP", "test", "single")
         rows.append(row("MR below MP (test, single, 100 steps)", {"MR": mr, "MP": mpv},
                         mr is not None and mpv is not None and mr < mpv, ["MR", "MP"]))
-        sac = data.get("sac")
-        if sac and "MP" in curves:
+        for key, suffix in SAC_REWARDS.values():
+            sac = data.get(key)
+            if not (sac and "MP" in curves):
+                continue
             mp_steps = steps_to_reach(curves["MP"]["sets"]["test"]["single"]["mean"], 0.9)
             sac_steps = [steps_to_reach(s, 0.9) for s in sac["success"]]
             reached = [s for s in sac_steps if s is not None]
             sac_env = ([sac["env_steps"][i][s - 1] for i, s in enumerate(sac_steps)
                         if s is not None])
             ratio = float(np.mean(sac_env) / mp_steps) if (sac_env and mp_steps) else None
-            rows.append(row("SAC from scratch needs >= 5x MP's steps (to 90%)",
+            # the ratio averages only the tasks that reached 90 %: it says over how many
+            rows.append(row(f"SAC from scratch needs >= 5x MP's steps (to 90%){suffix}",
                             {"MP_steps": mp_steps, "SAC_env_steps": sac_env,
-                             "SAC_tasks_reaching_90pct": len(reached), "ratio": ratio},
+                             "SAC_tasks_reaching_90pct": len(reached),
+                             "SAC_tasks": len(sac_steps), "ratio": ratio},
                             ratio is not None and ratio >= 5.0
                             or (mp_steps is not None and not reached), ["MP"]))
     else:
@@ -337,6 +346,8 @@ def main(argv=None) -> int:
     parser.add_argument("--ood-tasks", type=int, default=16)
     parser.add_argument("--sac-tasks", type=int, default=4, help="0: skip SAC from scratch")
     parser.add_argument("--sac-iterations", type=int, default=30)
+    parser.add_argument("--sac-reward", nargs="+", choices=sorted(SAC_REWARDS), default=["m"],
+                        help="SAC from scratch's reward: m (the paper's baseline), r, or both")
     parser.add_argument("--max-train-s", type=float, default=None,
                         help="stop each training after this many training seconds (the "
                              "iterations' own time: compile and paper tests excluded)")
@@ -390,8 +401,9 @@ def main(argv=None) -> int:
                                  "the files before it; merge only one env's results")
                 for key in MERGED:  # per variant: the parts' variants side by side
                     into[key].update(setting.get(key, {}))
-                if "sac" in setting:
-                    into["sac"] = setting["sac"]
+                for key, _ in SAC_REWARDS.values():
+                    if key in setting:
+                        into[key] = setting[key]
         merged = {**parts[0], "settings": settings, "merged_from": files,
                   "wall_clock_s_parts": [p.get("wall_clock_s") for p in parts],
                   "devices": sorted({p.get("device") for p in parts}),
@@ -603,15 +615,17 @@ def main(argv=None) -> int:
                     if k not in ("use_context", "variant", "num_train_tasks", "meta_batch",
                                  "iterations")}
         sac_base["hidden"] = tuple(sac_base["hidden"])
-        runs = []
-        for i, task in enumerate(task_sets["test"][: args.sac_tasks]):
-            t0 = time.perf_counter()
-            runs.append(sac_curve(env, sac_base, task, args.sac_iterations, args.trials,
-                                  jax.random.PRNGKey(i)))
-            log(f"  SAC from scratch, test task {i + 1}/{args.sac_tasks}: success "
-                f"{' '.join(f'{x:.2f}' for x in runs[-1][1])} "
-                f"({time.perf_counter() - t0:.0f} s)")
-        setting["sac"] = {"env_steps": [r[0] for r in runs], "success": [r[1] for r in runs]}
+        for reward in dict.fromkeys(args.sac_reward):
+            runs = []
+            for i, task in enumerate(task_sets["test"][: args.sac_tasks]):
+                t0 = time.perf_counter()
+                runs.append(sac_curve(env, sac_base, task, args.sac_iterations, args.trials,
+                                      jax.random.PRNGKey(i), reward))
+                log(f"  SAC from scratch, reward {reward}, test task {i + 1}/"
+                    f"{args.sac_tasks}: success {' '.join(f'{x:.2f}' for x in runs[-1][1])} "
+                    f"({time.perf_counter() - t0:.0f} s)")
+            setting[SAC_REWARDS[reward][0]] = {"env_steps": [r[0] for r in runs],
+                                               "success": [r[1] for r in runs]}
     result = record(complete=True)
     if result["claims"]:  # a sweep's points are in its own table, above
         print_claims(result["claims"])

@@ -308,6 +308,20 @@ def test_extending_iterations_is_not_a_config_change(probe, base_run):
                          probe.config, resume=True) == []
 
 
+def test_a_run_saved_before_a_field_existed_resumes_as_it_trained(probe, base_run, tmp_path):
+    run = _copy(base_run, tmp_path)
+    stored = json.loads((run / "config.json").read_text())
+    for field in ("context_sampling", "flat_optimizer", "update_unroll"):  # default = old
+        stored["pearl"].pop(field)
+    (run / "config.json").write_text(json.dumps(stored))
+    assert check_run_dir(str(run), TINY, probe.config, resume=True) == []
+    # a field whose absence means other behaviour (pre-field runs scaled uniformly)
+    stored["pearl"].pop("obs_scaling")
+    (run / "config.json").write_text(json.dumps(stored))
+    with pytest.raises(RunDirError, match="pearl.obs_scaling: run 'uniform'"):
+        check_run_dir(str(run), TINY, probe.config, resume=True)
+
+
 @pytest.mark.parametrize("content", ["", "{", "[]", "null", '{"pearl": {}}', "\xff\xfe"])
 def test_unreadable_config_json_is_refused(probe, base_run, tmp_path, content):
     run = _copy(base_run, tmp_path)
@@ -612,3 +626,18 @@ def test_peg_walked_off_the_plate_is_no_success_an_aligned_insertion_is(peg_env)
     # Env 1 is in its hole, deep enough: success.
     assert success[:, 1].max() == 1.0
     CASES["env: success off the plate / aligned"] += 2
+
+
+def test_env_fields_added_later_are_not_changes():
+    from mjx_pih.env_config import EnvConfig
+    from mjx_pih.pearl import loop
+
+    env_config = EnvConfig()
+    given = loop.run_record(TINY, env_config)
+    stored = json.loads(json.dumps(given))
+    for field in ("mjx_impl", "peg_collision", "solver", "cone"):  # defaults = the old scene
+        stored["env"].pop(field)
+    assert loop.config_differences(loop._as_loaded(stored, env_config), given) == []
+    stored["env"]["substeps_per_phase"] = 11
+    assert loop.config_differences(loop._as_loaded(stored, env_config), given) == [
+        "env.substeps_per_phase: run 11, given 12"]

@@ -34,6 +34,8 @@ def test_claims_reached_and_missed():
     assert rows["MR below MP (test, single, 100 steps)"]["reached"]
     sac = rows["SAC from scratch needs >= 5x MP's steps (to 90%)"]
     assert sac["measured"]["ratio"] == 500 / 60 and sac["reached"]
+    assert sac["measured"]["SAC_tasks"] == 1
+    assert "SAC from scratch needs >= 5x MP's steps (to 90%) (reward r)" not in rows
     json.dumps(rows)  # the table goes into the results JSON as it is
 
     result["settings"]["position"]["curves"]["MP"] = _variant(40, 130, None)  # test too slow
@@ -41,6 +43,22 @@ def test_claims_reached_and_missed():
     assert not rows["MP 100% on test tasks within ~100 steps (single)"]["reached"]
     assert rows["MP 100% on training tasks within ~100 steps (single)"]["reached"]
     assert not rows["MP >= 80% on OOD tasks where OP fails"]["reached"]
+
+
+def test_sac_with_reward_r_has_its_own_row_over_its_own_tasks():
+    result = {"settings": {"position": {
+        "adapt_steps": 150,
+        "curves": {"MP": _variant(40, 60, 120)},
+        "sac": {"env_steps": [[100 * (i + 1) for i in range(30)]] * 2,
+                "success": [_curve(5, 30)["mean"], _curve(None, 30)["mean"]]},
+        "sac_r": {"env_steps": [[100 * (i + 1) for i in range(30)]] * 2,
+                  "success": [_curve(2, 30)["mean"], _curve(3, 30)["mean"]]},
+    }}}
+    rows = {r["claim"]: r for r in claims(result)}
+    m = rows["SAC from scratch needs >= 5x MP's steps (to 90%)"]["measured"]
+    r = rows["SAC from scratch needs >= 5x MP's steps (to 90%) (reward r)"]["measured"]
+    assert (m["SAC_tasks_reaching_90pct"], m["SAC_tasks"], m["ratio"]) == (1, 2, 500 / 60)
+    assert (r["SAC_tasks_reaching_90pct"], r["SAC_tasks"], r["ratio"]) == (2, 2, 250 / 60)
 
 
 def test_orientation_claim():

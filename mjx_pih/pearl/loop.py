@@ -141,6 +141,27 @@ def config_differences(stored: dict, given: dict) -> list[str]:
     return lines
 
 
+def _as_loaded(stored: dict, env_config) -> dict:
+    """A stored run record with the fields its configs lacked filled as loading fills them
+    (a run saved before a field existed trained with that field's old behaviour, so only a
+    given value that differs from it is a change); a config that cannot load stays as
+    written."""
+    from mjx_pih.export import pearl_config_from_dict
+
+    loaded = dict(stored)
+    try:
+        loaded["pearl"] = dataclasses.asdict(pearl_config_from_dict(stored["pearl"]))
+    except (TypeError, ValueError, KeyError):
+        pass
+    from_dict = getattr(type(env_config), "from_dict", None)
+    try:
+        if from_dict is not None:
+            loaded["env"] = dataclasses.asdict(from_dict(dict(stored["env"])))
+    except (TypeError, ValueError, KeyError):
+        pass
+    return json.loads(json.dumps(loaded))
+
+
 def _steps(directory: str) -> list[int]:
     """Finished orbax steps in ``directory`` (dirs named by an integer), ascending."""
     if not os.path.isdir(directory):
@@ -231,7 +252,8 @@ def check_run_dir(run_dir: str, config, env_config, resume: bool = False,
                                   "override_config (--override-config) to replace it") from None
             differences = [f"config.json: unreadable ({err})"]
         else:
-            differences = config_differences(stored, run_record(config, env_config, batch))
+            differences = config_differences(_as_loaded(stored, env_config),
+                                             run_record(config, env_config, batch))
             if differences and not override_config:
                 raise RunDirError(
                     f"the config differs from the run's {config_path} in "
