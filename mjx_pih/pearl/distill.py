@@ -39,9 +39,10 @@ import jax.numpy as jnp
 import optax
 
 from mjx_pih.pearl import buffers
-from mjx_pih.pearl.context import context_features
+from mjx_pih.pearl.context import Transition, context_features
 from mjx_pih.pearl.force_context import (
     FORCE_ENCODER,
+    ForceContext,
     force_context,
     force_context_size,
     force_features,
@@ -278,17 +279,55 @@ def with_force_encoder(params: dict[str, Any], student_params) -> dict[str, Any]
     return {**params, FORCE_ENCODER: student_params}
 
 
-def distill(trainer, params, tasks: jax.Array, key: jax.Array, config: DistillConfig):
-    """Collect on ``tasks`` and train the F/T encoder from scratch.
+def robot_buffers(actual: dict, alternative: dict) -> tuple[buffers.TaskBuffers,
+                                                            buffers.TaskBuffers]:
+    """Filled (actual, alternative) buffers of arrays collected on a robot
+    (``mjx_pih.deploy.collect.RobotCollection``: leaves (tasks, n, ...), env units).
 
+    Raises:
+      ValueError when a field is missing or the two sides hold different task counts."""
+    fields = ((Transition, actual, "actual"), (ForceContext, alternative, "alternative"))
+    out = []
+    for kind, arrays, name in fields:
+        missing = [f for f in kind._fields if f not in arrays]
+        if missing:
+            raise ValueError(f"{name} context lacks {missing} (expected {kind._fields})")
+        out.append(buffers.filled(kind(**{f: jnp.asarray(arrays[f], jnp.float32)
+                                          for f in kind._fields})))
+    tasks = {jax.tree.leaves(b.data)[0].shape[0] for b in out}
+    if len(tasks) != 1:
+        raise ValueError(f"actual and alternative context hold different task counts {tasks}")
+    return out[0], out[1]
+
+
+def train_from_buffers(trainer, params, actual: buffers.TaskBuffers,
+                       alternative: buffers.TaskBuffers, key: jax.Array,
+                       config: DistillConfig):
+    """Train a fresh F/T encoder on collected buffers (the MJX env's or a robot's).
+
+    Args:
+      trainer: a PEARL trainer of the teacher's configs (its encoder, scales, variant).
+      params: the teacher's params (``encoder``: the teacher; policy, critics untouched).
+      actual, alternative: per-task buffers of ``Transition`` / ``ForceContext``.
     Returns:
-      (params with ``force_encoder`` added, the collection's ``Collected``, per-step
-      training metrics)."""
-    k_collect, k_init, k_train = jax.random.split(key, 3)
-    data = jax.jit(lambda p, t, k: collect(trainer, p, t, k, config))(params, tasks, k_collect)
+      (params with ``force_encoder`` added, per-step training metrics)."""
+    k_init, k_train = jax.random.split(key)
     encoder = trainer.networks.encoder
     student = init_student(k_init, encoder, trainer.env.observation_size,
                            trainer.env.action_size)
     train = make_train_student(encoder, config, *trainer_features(trainer))
-    student, metrics = train(k_train, params["encoder"], student, data.actual, data.alternative)
-    return with_force_encoder(params, student), data, metrics
+    student, metrics = train(k_train, params["encoder"], student, actual, alternative)
+    return with_force_encoder(params, student), metrics
+
+
+def distill(trainer, params, tasks: jax.Array, key: jax.Array, config: DistillConfig):
+    """Collect on ``tasks`` in the MJX env and train the F/T encoder from scratch.
+
+    Returns:
+      (params with ``force_encoder`` added, the collection's ``Collected``, per-step
+      training metrics)."""
+    k_collect, k_train = jax.random.split(key)
+    data = jax.jit(lambda p, t, k: collect(trainer, p, t, k, config))(params, tasks, k_collect)
+    agent, metrics = train_from_buffers(trainer, params, data.actual, data.alternative, k_train,
+                                        config)
+    return agent, data, metrics

@@ -1,0 +1,219 @@
+"""MP-Force on the paper's other peg shapes: one F/T encoder per shape, distilled from data
+collected on that shape's simulated robot, then deployed there with F/T only (§V-C).
+
+For each ``--shapes`` S (GPGH, GPCS; CPSH works too) the CPSH-meta-trained export acts on
+``SimRobot(shape=S)`` (classic MuJoCo, no camera) on ``--tasks`` of its training holes and
+collects the actual context (o, a, o′, m) and the alternative (o, a, o′, f) per task
+(``mjx_pih.deploy.collect``: z ~ prior, then z ~ the teacher's posterior; actions sampled by
+the NumPy runner). m is the privileged m from S's true hole, not camera m as in the paper:
+the image detector knows the square hole only. A fresh F/T encoder is trained on those
+buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks KL(teacher ‖ student)) and
+written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
+``--episodes`` trials on training and on test holes, within ``--adapt-steps``, beside
+
+* the undistilled F/T encoder (the floor: what the policy does on an uninformed z),
+* the F/T encoder distilled on CPSH in the MJX env (``distill.distill``, the same budget):
+  transfer to a shape it never saw,
+* the teacher itself fed privileged m on S (``--privileged-m``): the ceiling of its policy.
+
+One JSON per shape (``OUT_DIR/S.json``) with device, commit and command. The CPU run of
+benchmarks/results/archive/distill_shapes_cpu/:
+
+  python -m benchmarks.distill_shapes \\
+      --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
+      --shapes GPGH GPCS --samples 4000 --tasks 10 --steps 3000 --lr 1e-3 --episodes 30 \\
+      --export-dir runs/distill_shapes --out-dir benchmarks/results/archive/distill_shapes_cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import time
+
+# The teacher's privileged-m row renders (its detector still runs): offscreen GL must be
+# chosen before mujoco is first imported (by the MJX env below), as sim_robot does.
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.distill_force import spread
+from mjx_pih.deploy import cli
+from mjx_pih.deploy.collect import collect_on_robot
+from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.shapes import SHAPES
+from mjx_pih.deploy.sim_robot import SimRobot
+from mjx_pih.env import PegInHoleEnv
+from mjx_pih.export import export_params, load_export
+from mjx_pih.pearl.distill import (
+    DistillConfig,
+    distill,
+    init_student,
+    robot_buffers,
+    train_from_buffers,
+    with_force_encoder,
+)
+from mjx_pih.pearl.train import make_trainer
+
+MOTION_NOTE = ("the actual context's m is the privileged m from the shape's true hole "
+               "(the image detector knows the square hole only); the paper used camera m")
+
+
+def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = False) -> dict:
+    """``mjx-pih-deploy`` on ``shape``: the summary's success, steps and stops."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "summary.json")
+        rc = cli.main([export_dir, "--shape", shape, "--tasks", which,
+                       "--episodes", str(args.episodes), "--steps", str(args.adapt_steps),
+                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path]
+                      + (["--privileged-m"] if privileged else []))
+        if rc != 0:
+            raise RuntimeError(f"mjx-pih-deploy {export_dir} --shape {shape} exited {rc}")
+        with open(path) as f:
+            summary = json.load(f)
+    return {k: summary[k] for k in ("success_rate", "mean_steps_to_success", "safety_stops",
+                                    "episodes", "wall_clock_s")}
+
+
+def training_summary(metrics) -> dict:
+    """First and last 50 steps' loss and posterior statistics."""
+    out = {}
+    for name in ("loss", "kl_mean", "mean_error", "teacher_std", "student_std"):
+        values = np.asarray(metrics[name])
+        out[f"first_{name}"] = float(values[:50].mean())
+        out[f"final_{name}"] = float(values[-50:].mean())
+    return out
+
+
+def run(args) -> dict[str, dict]:
+    params, pearl, env_config = load_export(args.export)
+    env = PegInHoleEnv(env_config)
+    agent_tasks = pearl.training_tasks(env_config)
+    trainer = make_trainer(env, pearl, agent_tasks)
+    distill_tasks = spread(agent_tasks, args.tasks)
+    config = DistillConfig(samples=args.samples, num_tasks=args.tasks,
+                           meta_batch=min(args.tasks, args.meta_batch),
+                           context_batch=args.context_batch, steps=args.steps,
+                           learning_rate=args.lr)
+    config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
+    key = jax.random.PRNGKey(args.seed)
+    source = {"source_export": os.path.abspath(args.export), "distill_samples": args.samples,
+              "distill_tasks": distill_tasks.tolist()}
+
+    def write(agent, name, extra):
+        path = os.path.join(args.export_dir, name)
+        export_params(agent, pearl, env_config, path, sensor="force", train_tasks=agent_tasks,
+                      extra=extra)
+        return path
+
+    floor = write(with_force_encoder(params, init_student(
+        jax.random.fold_in(key, 1), trainer.networks.encoder, env.observation_size,
+        env.action_size)), "floor", {**source, "distill_samples": 0})
+    t0 = time.perf_counter()
+    cpsh_agent, cpsh_data, cpsh_metrics = distill(
+        trainer, params, jnp.asarray(distill_tasks, jnp.float32), jax.random.fold_in(key, 2),
+        config)
+    cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
+    cpsh_row = {"seconds": time.perf_counter() - t0,
+                "collection_prior_success": float(cpsh_data.prior_success),
+                "collection_posterior_success": float(cpsh_data.posterior_success),
+                **training_summary(cpsh_metrics)}
+    print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
+          f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
+    teacher = PearlPolicy.load(args.export)
+    results = {}
+    for i, shape in enumerate(args.shapes):
+        t0 = time.perf_counter()
+        robot = SimRobot(env_config, seed=args.seed + i, render=False, shape=shape)
+        data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
+                                config.prior_episodes, config.posterior_episodes,
+                                config.context_batch, seed=args.seed + i)
+        collect_s = time.perf_counter() - t0
+        actual, alternative = robot_buffers(data.actual, data.alternative)
+        agent, metrics = train_from_buffers(trainer, params, actual, alternative,
+                                            jax.random.fold_in(key, 10 + i), config)
+        own = write(agent, shape, {**source, "distill_data": f"SimRobot, {shape}",
+                                   "distill_motion": MOTION_NOTE})
+        ft = np.abs(data.alternative["force_torque"]).reshape(-1, 6)
+        row = {"collection_s": collect_s, "distill_s": time.perf_counter() - t0 - collect_s,
+               "collection_prior_success": data.prior_success,
+               "collection_posterior_success": data.posterior_success,
+               "collection_safety_stops": data.safety_stops,
+               "abs_force_torque_percentiles": {
+                   str(q): np.percentile(ft, q, axis=0).tolist() for q in (50, 90, 99, 99.9)},
+               **training_summary(metrics)}
+        print(f"{shape}: collected in {collect_s:.0f} s (prior success "
+              f"{data.prior_success:.0%}, posterior {data.posterior_success:.0%}); loss "
+              f"{row['first_loss']:.2f} → {row['final_loss']:.2f}", flush=True)
+        success = {}
+        for which in ("train", "test"):
+            success[which] = {
+                "mp_force_own": deploy(own, shape, which, args),
+                "mp_force_cpsh_transfer": deploy(cpsh, shape, which, args),
+                "floor_undistilled": deploy(floor, shape, which, args),
+                "teacher_privileged_m": deploy(args.export, shape, which, args, privileged=True),
+            }
+            print(f"{shape} {which}: " + ", ".join(
+                f"{k} {v['success_rate']:.0%}" for k, v in success[which].items()), flush=True)
+        results[shape] = {
+            "shape": shape, "shape_params": dataclasses.asdict(SHAPES[shape]),
+            "export": args.export, "variant": pearl.variant, "motion_source": "privileged",
+            "motion_note": MOTION_NOTE,
+            "distill_config": dataclasses.asdict(config),
+            "distill_tasks": distill_tasks.tolist(),
+            "episodes": args.episodes, "adapt_steps": args.adapt_steps, "mode": args.mode,
+            "distillation": row, "cpsh_mjx_distillation": cpsh_row, "success": success,
+            "exports": {"own": own, "cpsh_transfer": cpsh, "floor": floor},
+        }
+    return results
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--export", required=True, help="the CPSH-trained MP export")
+    parser.add_argument("--shapes", nargs="+", default=["GPGH", "GPCS"], choices=sorted(SHAPES))
+    parser.add_argument("--samples", type=int, default=4000, help="distillation moves per shape")
+    parser.add_argument("--tasks", type=int, default=10, help="training holes collected on")
+    parser.add_argument("--steps", type=int, default=3000, help="distillation gradient steps")
+    parser.add_argument("--meta-batch", type=int, default=10, help="tasks per gradient step")
+    parser.add_argument("--context-batch", type=int, default=100,
+                        help="transitions per posterior")
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--episodes", type=int, default=30, help="deployments per set")
+    parser.add_argument("--adapt-steps", type=int, default=150)
+    parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--commit", default=default_commit())
+    parser.add_argument("--export-dir", default="runs/distill_shapes",
+                        help="where the force exports go (per shape, floor, CPSH)")
+    parser.add_argument("--out-dir", default="benchmarks/results/distill_shapes",
+                        help="one JSON per shape here")
+    args = parser.parse_args(argv)
+    if not os.path.isdir(args.export):
+        parser.error(f"no export directory {args.export}")
+    for name in ("samples", "tasks", "steps", "meta_batch", "context_batch", "episodes",
+                 "adapt_steps"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    if not args.lr > 0:
+        parser.error("--lr must be > 0")
+    header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)
+    try:
+        results = run(args)
+    except ValueError as err:  # a budget that is no whole number of runs, too many holes
+        parser.error(str(err))
+    for shape, result in results.items():
+        write_result(os.path.join(args.out_dir, f"{shape}.json"), {**header, **result})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,188 @@
+"""Distillation data collected on a robot: the actual and the alternative context, per task.
+
+The robot-side twin of ``mjx_pih.pearl.distill.collect``: a meta-trained m agent (an export,
+run by the NumPy ``runner.PearlPolicy``) acts on each task's hole for a number of env runs;
+every move is stored twice, as actual context (o, a, o′, m) and as alternative context
+(o, a, o′, f), f the wrist F/T reading after the move (``SafeRobot.wrench``, the one the
+deployment runner feeds a force export). z is drawn as in the MJX collection: each run first
+acts on z ~ prior for ``prior_episodes`` episodes, then on z from the teacher's posterior of
+its task (``context_batch`` actual-context transitions drawn from the task's prior phase) for
+``posterior_episodes`` episodes; actions are sampled from the policy.
+
+m is the privileged m from the robot's true hole (``privileged_motion_terms``, summed over
+axes, as the env's ``motion_to_hole``), so collection needs a simulated robot. Why not camera
+m: the image detector knows the square hole only, so on the gear hole and the shaft there is
+no camera m to take; the paper collected with camera m on the real robot.
+
+NumPy only (no jax): the buffers come back as arrays (tasks, n, ...) for
+``mjx_pih.pearl.distill.robot_buffers``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from mjx_pih.deploy.robot import SafeRobot, SafetyStop
+from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.session import return_to_start, setup_from_manifest
+
+ACTUAL_FIELDS = ("obs", "action", "reward", "motion", "next_obs", "done")  # context.Transition
+ALTERNATIVE_FIELDS = ("obs", "action", "force_torque", "next_obs")  # force_context.ForceContext
+
+
+class RobotCollection(NamedTuple):
+    actual: dict[str, np.ndarray]  # ACTUAL_FIELDS, leaves (tasks, n, ...)
+    alternative: dict[str, np.ndarray]  # ALTERNATIVE_FIELDS, leaves (tasks, n, ...)
+    prior_success: float  # fraction of runs that inserted in the prior phase
+    posterior_success: float  # the same in the posterior phase (0 without one)
+    safety_stops: int  # moves the safety layer halted (not stored; the episode restarted)
+
+
+def runs_per_task(samples: int, num_tasks: int, prior_episodes: int, posterior_episodes: int,
+                  episode_length: int) -> int:
+    """Runs per task that spend exactly ``samples`` moves (as ``DistillConfig.envs_per_task``).
+
+    Raises:
+      ValueError when ``samples`` is not a whole number of runs' episodes."""
+    for name, value, low in (("samples", samples, 1), ("num_tasks", num_tasks, 1),
+                             ("prior_episodes", prior_episodes, 1),
+                             ("posterior_episodes", posterior_episodes, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    per_set = num_tasks * (prior_episodes + posterior_episodes) * episode_length
+    if samples % per_set:
+        raise ValueError(f"samples={samples} must be a multiple of num_tasks · "
+                         f"(prior_episodes + posterior_episodes) · episode_length = {per_set}")
+    return samples // per_set
+
+
+def _reward(pose: np.ndarray, task: np.ndarray, hole_depth: float) -> float:
+    """r = −‖p_peg − p_hole‖ with the hole point at the hole floor (the env's, position only;
+    stored to fill the transition: an m agent's context does not use it)."""
+    return -float(np.linalg.norm(pose[:3] - np.array([task[0], task[1], -hole_depth])))
+
+
+def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int, setup,
+           rng: np.random.Generator, max_stops: int) -> tuple[list, bool, int]:
+    """``moves`` stored moves of one run on ``z`` from the start pose, episodes of
+    ``setup.episode_length`` (restarted on insertion, as the env's auto-reset).
+
+    Returns:
+      (rows of (o, a, r, m, o′, done, f), whether any episode inserted, safety stops)."""
+    robot = safe.robot
+    rows, inserted, stops, in_episode = [], False, 0, 0
+    robot.reset(task)
+    hole_depth = -setup.hole_height
+    while len(rows) < moves:
+        pose = safe.pose()
+        action = policy.action(pose, z, rng)
+        try:
+            safe.command(action)
+            nxt = safe.pose()
+        except SafetyStop:
+            stops += 1
+            if stops > max_stops:
+                raise
+            robot.reset(task)  # the halted move is not stored; a new episode starts
+            in_episode = 0
+            continue
+        m = float(np.sum(robot.privileged_motion_terms(pose, nxt)))
+        done = bool(nxt[2] <= -setup.success_depth)
+        rows.append((pose, action, _reward(nxt, task, hole_depth), m, nxt, float(done),
+                     safe.wrench.copy()))
+        in_episode += 1
+        inserted |= done
+        if done:
+            robot.reset(task)
+            in_episode = 0
+        elif in_episode >= setup.episode_length and len(rows) < moves:
+            return_to_start(safe, setup.start)
+            in_episode = 0
+    return rows, inserted, stops
+
+
+def _stack(rows: list) -> tuple[dict, dict]:
+    obs, action, reward, motion, next_obs, done, wrench = (np.asarray(x) for x in zip(*rows))
+    actual = {"obs": obs, "action": action, "reward": reward, "motion": motion,
+              "next_obs": next_obs, "done": done}
+    return actual, {"obs": obs, "action": action, "force_torque": wrench, "next_obs": next_obs}
+
+
+def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_episodes: int = 1,
+                     posterior_episodes: int = 1, context_batch: int = 100, seed: int = 0,
+                     force_limit: float = 30.0, max_stops: int = 20) -> RobotCollection:
+    """The actual and the alternative context of ``samples`` moves on ``tasks``.
+
+    Args:
+      policy: the teacher, an m export (sensor 'camera': its context is (o, a, o′, m)).
+      robot: a simulated robot (``privileged_motion_terms``, ``reset``) with the wrist F/T.
+      tasks: (num_tasks, 3) hole offsets (metres, radians).
+      samples: moves over all tasks (a whole number of runs: ``runs_per_task``).
+      prior_episodes, posterior_episodes: episodes per run on z ~ prior, then on z ~ the
+        teacher's posterior of the task.
+      context_batch: transitions per posterior (drawn with replacement from the prior phase).
+      seed: z, action noise and posterior draws.
+      force_limit: the safety layer's |F| limit, N.
+      max_stops: safety stops tolerated per run before the collection gives up.
+    Returns:
+      ``RobotCollection``; each task's runs one after another, each run's moves in order
+      (prior phase of every run, then the posterior phase).
+    Raises:
+      ValueError for a force or reward-context export, a robot without F/T or privileged m,
+      or bad sizes; ``SafetyStop`` past ``max_stops`` in one run."""
+    manifest = policy.manifest
+    if manifest["sensor"] == "force" or manifest["variant"] == "OP":
+        raise ValueError(f"the teacher must be an m agent (variant MP or MR, sensor 'camera'), "
+                         f"got variant {manifest['variant']!r}, sensor {manifest['sensor']!r}")
+    if "force" not in getattr(robot, "sensors", ()):
+        raise ValueError(f"robot {type(robot).__name__} has no wrist F/T sensor: no f to collect")
+    if not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: the "
+                         "actual context needs m from the true hole (a simulated robot)")
+    tasks = np.asarray(tasks, np.float64)
+    if tasks.ndim != 2 or tasks.shape[1] != 3 or not np.all(np.isfinite(tasks)):
+        raise ValueError(f"tasks must be finite (num_tasks, 3), got shape {tasks.shape}")
+    if isinstance(context_batch, bool) or not isinstance(context_batch, int) or context_batch < 1:
+        raise ValueError(f"context_batch must be an integer >= 1, got {context_batch!r}")
+    setup = setup_from_manifest(manifest, robot.geometry)
+    length = setup.episode_length
+    runs = runs_per_task(samples, len(tasks), prior_episodes, posterior_episodes, length)
+    safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
+                     manifest["workspace_high"], force_limit)
+    rng = np.random.default_rng(seed)
+    latent = policy.latent_size
+    actual, alternative = [], []
+    prior_hits = posterior_hits = stops = 0
+    for task in tasks:
+        prior_rows = []
+        for _ in range(runs):
+            rows, hit, s = _phase(policy, safe, task, rng.standard_normal(latent),
+                                  prior_episodes * length, setup, rng, max_stops)
+            prior_rows += rows
+            prior_hits += hit
+            stops += s
+        task_rows = list(prior_rows)
+        if posterior_episodes:
+            prior_actual, _ = _stack(prior_rows)
+            features = policy.context_features(prior_actual["obs"], prior_actual["action"],
+                                               prior_actual["next_obs"], prior_actual["motion"])
+            for _ in range(runs):  # each run's z: the posterior of its own draw of the context
+                idx = rng.integers(0, len(prior_rows), context_batch)
+                mean, var = policy.posterior(*policy.encode(features[idx]))
+                z = mean + np.sqrt(var) * rng.standard_normal(latent)
+                rows, hit, s = _phase(policy, safe, task, z, posterior_episodes * length, setup,
+                                      rng, max_stops)
+                task_rows += rows
+                posterior_hits += hit
+                stops += s
+        a, f = _stack(task_rows)
+        actual.append(a)
+        alternative.append(f)
+    total = runs * len(tasks)
+    return RobotCollection(
+        {k: np.stack([a[k] for a in actual]) for k in ACTUAL_FIELDS},
+        {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
+        prior_hits / total, posterior_hits / total if posterior_episodes else 0.0, stops)
+
