@@ -1,0 +1,141 @@
+"""Per-shape F/T encoders: distillation data collected on a shape's simulated robot, a
+distillation from those buffers, and the per-shape force export's refusal of a robot
+without F/T."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_pih import geometry
+from mjx_pih.deploy import cli
+from mjx_pih.deploy.collect import ACTUAL_FIELDS, ALTERNATIVE_FIELDS, collect_on_robot
+from mjx_pih.deploy.export_format import env_config_from
+from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.sim_robot import SimRobot
+
+MM = 1e-3
+EXPORT = "benchmarks/results/record/exports/mp_paper_h100/seed0"  # the CPSH-trained MP agent
+# Two of the export's training holes, one run each of a prior and a posterior episode.
+TASKS = np.array([[3 * MM, -2 * MM, 0.0], [-4 * MM, 1 * MM, 0.0]])
+SAMPLES = 2 * 2 * 50
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    return PearlPolicy.load(EXPORT)
+
+
+@pytest.fixture(scope="module")
+def env_config(teacher):
+    return env_config_from(teacher.manifest["env_config"])
+
+
+@pytest.fixture(scope="module")
+def gpgh_data(teacher, env_config):
+    robot = SimRobot(env_config, seed=0, render=False, shape="GPGH")
+    return collect_on_robot(teacher, robot, TASKS, SAMPLES, seed=0)
+
+
+def test_robot_collection_shapes_contact_f_and_m_from_the_shapes_hole(gpgh_data, env_config):
+    """Buffers (tasks, n, ...) of the stated fields; f carries the press onto the gear plate
+    and is small in free air; m is motion_to_hole_axes on the shape's true hole."""
+    n = SAMPLES // len(TASKS)
+    assert set(gpgh_data.actual) == set(ACTUAL_FIELDS)
+    assert set(gpgh_data.alternative) == set(ALTERNATIVE_FIELDS)
+    for side in (gpgh_data.actual, gpgh_data.alternative):
+        assert side["obs"].shape == side["next_obs"].shape == (len(TASKS), n, 3)
+        assert side["action"].shape == (len(TASKS), n, 3)
+    assert gpgh_data.actual["motion"].shape == gpgh_data.actual["done"].shape == (len(TASKS), n)
+    assert gpgh_data.alternative["force_torque"].shape == (len(TASKS), n, 6)
+    # Both contexts are the same moves.
+    np.testing.assert_array_equal(gpgh_data.actual["obs"], gpgh_data.alternative["obs"])
+    f_z = np.abs(gpgh_data.alternative["force_torque"][..., 2])
+    low = gpgh_data.actual["next_obs"][..., 2]
+    free = low > 5 * MM  # far above the plate and the hole
+    contact = (low > -1 * MM) & (low < 0.5 * MM)  # on the plate or the gear hole's lands
+    assert free.any() and contact.any()
+    assert np.median(f_z[free]) < 0.5  # bias and noise only (std 0.1, 0.05 N)
+    assert np.median(f_z[contact]) > 1.0  # the servo pressing the peg onto the plate
+    depth = env_config.hole_depth_mm * MM
+    for i, task in enumerate(TASKS):
+        hole = np.array([task[0], task[1], -depth])
+        expected = [geometry.motion_to_hole_axes(o, o2, hole).sum() for o, o2 in
+                    zip(gpgh_data.actual["obs"][i], gpgh_data.actual["next_obs"][i],
+                        strict=True)]
+        np.testing.assert_allclose(gpgh_data.actual["motion"][i], expected, atol=1e-9)
+
+
+def test_collection_refuses_a_robot_without_ft_and_a_partial_run(teacher, env_config):
+    class NoForce(SimRobot):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.sensors = frozenset({"camera"})
+
+    with pytest.raises(ValueError, match="no wrist F/T"):
+        collect_on_robot(teacher, NoForce(env_config, render=False, shape="GPCS"), TASKS,
+                         SAMPLES)
+    with pytest.raises(ValueError, match="multiple of"):
+        collect_on_robot(teacher, SimRobot(env_config, render=False, shape="GPCS"), TASKS, 150)
+
+
+@pytest.fixture(scope="module")
+def distilled(gpgh_data, tmp_path_factory):
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.export import export_params, load_export
+    from mjx_pih.pearl.distill import DistillConfig, robot_buffers, train_from_buffers
+    from mjx_pih.pearl.train import make_trainer
+
+    params, pearl, env_config = load_export(EXPORT)
+    tasks = pearl.training_tasks(env_config)
+    trainer = make_trainer(PegInHoleEnv(env_config), pearl, tasks)
+    config = DistillConfig(samples=SAMPLES, num_tasks=len(TASKS), meta_batch=2,
+                           context_batch=20, steps=300, learning_rate=1e-3)
+    actual, alternative = robot_buffers(gpgh_data.actual, gpgh_data.alternative)
+    agent, metrics = train_from_buffers(trainer, params, actual, alternative,
+                                        jax.random.PRNGKey(0), config)
+    path = str(tmp_path_factory.mktemp("gpgh") / "force")
+    export_params(agent, pearl, env_config, path, sensor="force", train_tasks=tasks)
+    return params, agent, metrics, path
+
+
+@pytest.mark.slow
+def test_distillation_from_robot_buffers_lowers_the_kl(distilled):
+    """KL(teacher ‖ student) over the last steps well below the first; policy untouched."""
+    params, agent, metrics, _ = distilled
+    kl = np.asarray(metrics["kl_mean"])
+    assert np.all(np.isfinite(kl))
+    assert kl[-30:].mean() < 0.5 * kl[:30].mean()
+    for name in ("policy", "encoder"):  # the student is new; the teacher's nets are kept
+        for a, b in zip(jax.tree.leaves(params[name]), jax.tree.leaves(agent[name]),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.slow
+def test_per_shape_export_is_refused_by_a_robot_without_ft(distilled, capsys):
+    """``mjx-pih-deploy --shape GPGH`` with the per-shape force export on a camera-only robot
+    exits 2 naming the F/T sensor, before the robot moves; on the F/T robot it runs."""
+    _, _, _, path = distilled
+
+    class CameraOnly(SimRobot):
+        def __init__(self, config, seed, shape):
+            super().__init__(config, seed=seed, render=False, shape=shape)
+            self.sensors = frozenset({"camera"})
+            self.moves = 0
+
+        def move(self, delta):
+            self.moves += 1
+            super().move(delta)
+
+    made = []
+
+    def make(config, seed, shape):
+        made.append(CameraOnly(config, seed, shape))
+        return made[-1]
+
+    rc = cli.main([path, "--shape", "GPGH", "--episodes", "1", "--quiet"], make_robot=make)
+    assert rc == 2
+    assert "wrist F/T sensor" in capsys.readouterr().err
+    assert made[0].moves == 0
+    rc = cli.main([path, "--shape", "GPGH", "--episodes", "1", "--steps", "5", "--quiet"])
+    assert rc == 0
