@@ -235,6 +235,9 @@ def weights_dict(config: OODConfig) -> dict:
     return {f: getattr(config, f) for f in ood.OODWeights._fields}
 
 
+SWEEP_FORMAT = "A1,A2,A3,LR[,BASELINE 0|1[,PROB_FORM[,POSTERIOR_CONTEXT]]]"
+
+
 def ascent_summary(out, holes, sets: dict, trials: int, total: int, clearance: float,
                    explore: int, samples: int) -> dict:
     """Curves, insertion check, loss terms and a few posterior-mean paths of one setting."""
@@ -271,20 +274,23 @@ def _median(rows: np.ndarray) -> list[float] | None:
 
 
 def parse_sweep(items, base: OODConfig) -> list[OODConfig]:
-    """"A1,A2,A3,LR[,BASELINE]" strings → configs (the base's N, steps, budget and, without a
-    fifth number, baseline); ValueError if bad."""
+    """SWEEP_FORMAT strings → configs (the base's N, steps, budget and any field left out);
+    ValueError if bad."""
     out = []
     for item in items or []:
+        parts = item.split(",")
         try:
-            values = [float(v) for v in item.split(",")]
+            values = [float(v) for v in parts[:5]]
         except ValueError:
             values = []
-        if len(values) not in (4, 5) or (len(values) == 5 and values[4] not in (0.0, 1.0)):
-            raise ValueError(f"--sweep entry {item!r} is not A1,A2,A3,LR[,BASELINE 0|1]")
-        fields = dict(zip(ood.OODWeights._fields, values))
-        if "baseline" in fields:
-            fields["baseline"] = bool(fields["baseline"])
-        out.append(dataclasses.replace(base, **fields))
+        if not 4 <= len(parts) <= 7 or len(values) < min(len(parts), 5) or (
+                len(values) == 5 and values[4] not in (0.0, 1.0)):
+            raise ValueError(f"--sweep entry {item!r} is not {SWEEP_FORMAT}")
+        fields = dict(zip(("alpha_1", "alpha_2", "alpha_3", "learning_rate"), values))
+        if len(values) == 5:
+            fields["baseline"] = bool(values[4])
+        fields.update(zip(("prob_form", "posterior_context"), parts[5:]))
+        out.append(dataclasses.replace(base, **fields))  # OODConfig checks the names
     return out
 
 
@@ -355,9 +361,13 @@ def main(argv=None) -> None:
     parser.add_argument("--grad-steps", type=int, default=defaults.grad_steps)
     parser.add_argument("--baseline", action="store_true",
                         help="subtract the round's mean m in L_OOD (OODConfig.baseline)")
-    parser.add_argument("--sweep", nargs="+", metavar="A1,A2,A3,LR[,B]",
-                        help="more (α₁, α₂, α₃, learning rate[, baseline 0|1]) settings, run "
-                             "in the same program as the flags' one (results under 'sweep')")
+    parser.add_argument("--prob-form", default=defaults.prob_form,
+                        help="OODConfig.prob_form: density (paper), log or normalised")
+    parser.add_argument("--posterior-context", default=defaults.posterior_context,
+                        help="OODConfig.posterior_context: round (paper), sampled or explored")
+    parser.add_argument("--sweep", nargs="+", metavar="SETTING",
+                        help=f"more settings {SWEEP_FORMAT}, run in the same program as the "
+                             "flags' one (results under 'sweep')")
     parser.add_argument("--methods", nargs="+", choices=["ascent", "plain"],
                         default=["ascent", "plain"],
                         help="what to run (each is one program; split them over device "
@@ -384,7 +394,9 @@ def main(argv=None) -> None:
         config = OODConfig(alpha_1=args.alphas[0], alpha_2=args.alphas[1],
                            alpha_3=args.alphas[2], samples=args.samples,
                            learning_rate=args.lr, grad_steps=args.grad_steps,
-                           step_budget=args.budget, baseline=args.baseline)
+                           step_budget=args.budget, baseline=args.baseline,
+                           prob_form=args.prob_form,
+                           posterior_context=args.posterior_context)
         sweep = parse_sweep(args.sweep, config)
     except ValueError as err:
         parser.error(str(err))

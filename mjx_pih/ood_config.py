@@ -33,6 +33,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+PROB_FORMS = ("density", "log", "normalised")
+"""How prob(zₙ) enters L_OOD's first term (``OODConfig.prob_form``); index = traced code."""
+POSTERIOR_CONTEXTS = ("round", "sampled", "explored")
+"""Whose context gives L_OOD's posterior (``OODConfig.posterior_context``); index = code."""
+
 
 @dataclasses.dataclass(frozen=True)
 class OODConfig:
@@ -56,6 +61,13 @@ class OODConfig:
     at the default weights the median first term after a round's last step is −0.000, the
     posterior has left its samples. With the baseline only the z of above-average m
     attract."""
+    prob_form: str = "density"
+    """prob(zₙ) in the first term: the paper's "density", "log" density or "normalised"
+    (density / its sum over the round); docs/decisions.md, "OOD latent ascent"."""
+    posterior_context: str = "round"
+    """L_OOD's posterior over the paper's "round" (its N new transitions), the "sampled"
+    context (the one the zₙ's posterior came from) or the "explored" episode's (always);
+    docs/decisions.md, "OOD latent ascent"."""
     learning_rate: float = 1e-4
     """Adam learning rate of the encoder copy (see the module notes)."""
     grad_steps: int = 30
@@ -71,6 +83,11 @@ class OODConfig:
         if not isinstance(self.baseline, bool):
             raise ValueError(  # noqa: TRY004 - every bad setting is a ValueError
                 f"OODConfig.baseline must be True or False, got {self.baseline!r}")
+        for name, choices in (("prob_form", PROB_FORMS),
+                              ("posterior_context", POSTERIOR_CONTEXTS)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"OODConfig.{name} must be one of {choices}, "
+                                 f"got {getattr(self, name)!r}")
         for name in ("samples", "grad_steps", "step_budget"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -40,10 +40,13 @@ def exported(tmp_path_factory):
     return out, nets
 
 
-def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported):
+@pytest.mark.parametrize("context, form", [("round", "density"), ("sampled", "normalised"),
+                                           ("explored", "log")])
+def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported, context, form):
     out, nets = exported
     policy = PearlPolicy.load(out)
-    config = OODConfig(samples=4, grad_steps=3, learning_rate=1e-2, step_budget=3 + 2 * 4)
+    config = OODConfig(samples=4, grad_steps=3, learning_rate=1e-2, step_budget=3 + 2 * 4,
+                       posterior_context=context, prob_form=form)
     adapter = OODAdapter(policy, config, explore_steps=3, seed=0)
     rng = np.random.default_rng(0)
     contexts, zs, ms = [], [], []
@@ -65,11 +68,14 @@ def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported):
         post = product_of_gaussians(*nets.encoder.apply(encoder, contexts[:3]))
         path = [np.asarray(post.mean)]
         opt = ood.optimizer(config).init(encoder)
+        sampled = contexts[:3]  # the context of the posterior the round's zₙ came from
         for r in range(2):
             rows = slice(3 + 4 * r, 3 + 4 * (r + 1))
+            loss_ctx = contexts[rows] if context == "round" else sampled
+            sampled = sampled if context == "explored" else contexts[rows]
             encoder, opt, post, _ = ood.round_update(
-                nets.encoder.apply, config, encoder, opt, contexts[rows], zs[rows], ms[rows],
-                jnp.asarray(path[-1]))
+                nets.encoder.apply, config, encoder, opt, loss_ctx, zs[rows], ms[rows],
+                jnp.asarray(path[-1]), next_context=sampled)
             path.append(np.asarray(post.mean))
     np.testing.assert_allclose(np.asarray(adapter.mean_path), np.asarray(path), rtol=1e-6,
                                atol=1e-9)

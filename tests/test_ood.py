@@ -25,7 +25,7 @@ SMALL = {"envs_per_task": 2, "grad_steps": 2, "batch_size": 16, "context_batch":
 @pytest.mark.parametrize("field, value", [
     ("samples", 0), ("samples", -3), ("step_budget", 0), ("grad_steps", 0),
     ("alpha_1", 0.0), ("alpha_2", -1.0), ("alpha_3", float("nan")), ("learning_rate", 0.0),
-    ("samples", 2.5), ("baseline", 1),
+    ("samples", 2.5), ("baseline", 1), ("prob_form", "logs"), ("posterior_context", 0),
 ])
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"OODConfig.{field}"):
@@ -75,6 +75,46 @@ def test_loss_against_hand_computed_value():
                               dataclasses.replace(config, baseline=True))
     expected = -(density[0] * 1.5 + density[1] * -1.5) + 0.1 / var + 2.0 * (mu - 0.1) ** 2
     np.testing.assert_allclose(float(centred), expected, rtol=1e-6, atol=1e-6)  # float32
+
+
+def test_log_and_normalised_prob_forms_against_hand_computed_values():
+    encoder, params = _linear_encoder(0.3, 0.5)
+    context = jnp.zeros((2, 2))
+    z, m = jnp.array([[0.3], [0.8]]), jnp.array([1.0, -2.0])
+    var, mu = 0.25, 0.3  # two factors N(0.3, 0.5)
+    log_p = [-(zn - mu) ** 2 / (2 * var) - 0.5 * math.log(2 * math.pi * var)
+             for zn in (0.3, 0.8)]
+    rest = 0.1 / var + 2.0 * (mu - 0.1) ** 2
+    share = [math.exp(lp) / sum(math.exp(x) for x in log_p) for lp in log_p]
+    for form, prob in (("log", log_p), ("normalised", share)):
+        config = OODConfig(alpha_1=1.5, alpha_2=0.1, alpha_3=2.0, prob_form=form)
+        loss, _ = ood.ood_loss(params, encoder.apply, context, z, m, jnp.array([0.1]), config)
+        expected = -1.5 * (prob[0] * 1.0 + prob[1] * -2.0) + rest
+        np.testing.assert_allclose(float(loss), expected, rtol=1e-6)
+    # The posterior from the first transition alone, N(0.3, 0.5), and both samples counted.
+    config = OODConfig(alpha_1=1.0, alpha_2=0.1, alpha_3=2.0)
+    loss, _ = ood.ood_loss(params, encoder.apply, context, z, m, jnp.array([0.1]), config,
+                           mask=jnp.array([1.0, 0.0]), sample_mask=jnp.ones(2))
+    density = [math.exp(-(zn - mu) ** 2 / (2 * 0.5)) / math.sqrt(2 * math.pi * 0.5)
+               for zn in (0.3, 0.8)]
+    expected = -(density[0] - 2.0 * density[1]) + 0.1 / 0.5 + 2.0 * 0.2**2
+    np.testing.assert_allclose(float(loss), expected, rtol=1e-6)
+
+
+def test_normalised_weights_still_pull_a_posterior_far_from_its_samples():
+    # Posterior N(0, 1e-3): samples at 0.5 and 0.52 lie ~16 σ away, log-density −125 and
+    # −135: their density underflows in float32, their ratio (e^−10) does not.
+    encoder, params = _linear_encoder(0.0, 2e-3)
+    context, z, m = jnp.zeros((2, 2)), jnp.array([[0.5], [0.52]]), jnp.array([0.0, 1.0])
+
+    def mean_grad(form):
+        config = OODConfig(alpha_2=1e-9, alpha_3=1e-9, prob_form=form)
+        grads = jax.grad(lambda p: ood.ood_loss(p, encoder.apply, context, z, m,
+                                                jnp.zeros(1), config)[0])(params)
+        return float(grads["params"]["MLP_0"]["Dense_0"]["bias"][0])
+
+    assert mean_grad("density") == 0.0
+    assert mean_grad("normalised") < 0.0  # descent raises μ, towards the sample of higher m
 
 
 def _mlp_encoder(key, feat=5, latent=2, hidden=(8, 8)):
@@ -174,6 +214,21 @@ def test_a_sweep_of_weights_in_one_program_equals_separate_runs(small_loop):
     assert not np.allclose(np.asarray(swept.mean_path[0]), np.asarray(swept.mean_path[1]))
 
 
+def test_sampled_and_explored_contexts_start_each_round_at_the_sampling_posterior(small_loop):
+    loops, _, config = small_loop
+    _, params, trainer = loops["never"]
+    tasks, key = jnp.asarray(PointGoalEnv().tasks(2)), jax.random.PRNGKey(6)
+    settings = [dataclasses.replace(config, posterior_context=c)
+                for c in ("round", "sampled", "explored")]
+    stacked = jax.tree.map(lambda *w: jnp.stack(w), *[ood.weights_of(c) for c in settings])
+    out = jax.jit(jax.vmap(lambda w: ood.ood_adapt(trainer, params, tasks, key, config, 3,
+                                                   weights=w)))(stacked)
+    anchor_first = np.asarray(out.loss_terms)[:, :, :, 0, 2]  # (setting, trial, round)
+    # L_OOD's posterior at a round's first step is the one its zₙ were drawn from: μ = μᵢ
+    np.testing.assert_allclose(anchor_first[1:], 0.0, atol=1e-9)
+    assert np.all(anchor_first[0] > 0)  # the round's own transitions give another posterior
+
+
 # --- the NumPy twin ------------------------------------------------------------------------
 
 def _layers(params):
@@ -194,14 +249,20 @@ def test_numpy_backward_pass_matches_jax_grad():
     with jax.enable_x64(True):
         encoder, params = _mlp_encoder(jax.random.PRNGKey(3))
         params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) * 1.5, params)
-        for seed, masked, baseline in ((0, False, False), (1, True, False), (2, True, True)):
+        cases = [(0, False, False, "density"), (1, True, False, "density"),
+                 (2, True, True, "density"), (3, True, False, "log"),
+                 (4, True, True, "log"), (5, False, False, "normalised"),
+                 (6, True, True, "normalised")]
+        for seed, masked, baseline, form in cases:
             context, z, m, anchor, mask = _round_data(seed)
             mask = mask if masked else None
-            config = dataclasses.replace(config, baseline=baseline)
+            config = dataclasses.replace(config, baseline=baseline, prob_form=form)
+            # another context than the samples' (posterior_context "sampled"): its own mask
+            sample_mask = None if seed % 2 else np.ones(len(m))
             (loss, (post, _)), grads = jax.value_and_grad(ood.ood_loss, has_aux=True)(
-                params, encoder.apply, context, z, m, anchor, config, mask)
+                params, encoder.apply, context, z, m, anchor, config, mask, sample_mask)
             np_loss, np_grads, (mu, var) = np_ood.ood_loss_and_grad(
-                _layers(params), context, z, m, anchor, config, mask)
+                _layers(params), context, z, m, anchor, config, mask, sample_mask)
             np.testing.assert_allclose(np_loss, float(loss), rtol=1e-5, atol=1e-8)
             np.testing.assert_allclose(mu, np.asarray(post.mean), rtol=1e-5, atol=1e-8)
             np.testing.assert_allclose(var, np.asarray(post.variance), rtol=1e-5)

@@ -68,6 +68,12 @@ def test_sweep_entries_keep_the_base_budget():
     assert (one.samples, one.step_budget, one.grad_steps) == (50, 500, base.grad_steps)
     (two,) = parse_sweep(["2,0.1,30,1e-3,1"], base)
     assert two.baseline and not one.baseline
-    for bad in ("1,x,1,1", "1,1,1", "1,1,1,1,0.5"):
+    for bad in ("1,x,1,1", "1,1,1", "1,1,1,1,0.5", "1,1,1,1,0,log,round,x"):
         with pytest.raises(ValueError, match="A1,A2,A3,LR"):
             parse_sweep([bad], base)
+    (three,) = parse_sweep(["2,0.1,30,1e-3,0,normalised,sampled"], base)
+    assert (three.prob_form, three.posterior_context, three.baseline) == (
+        "normalised", "sampled", False)
+    assert parse_sweep(["2,0.1,30,1e-3,1,log"], base)[0].posterior_context == "round"
+    with pytest.raises(ValueError, match="OODConfig.prob_form"):
+        parse_sweep(["2,0.1,30,1e-3,0,densty"], base)

@@ -32,22 +32,27 @@ def posterior(mean, variance, mask=None):
     return np.where(has_data, var * (mean * precision).sum(-2), 0.0), var
 
 
-def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mask=None):
+def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mask=None,
+                      sample_mask=None):
     """L_OOD of one round and its gradient with respect to every (kernel, bias).
 
     Args:
       layers: the encoder copy, [(kernel, bias), ...] (``runner._layers`` layout).
-      context: (N, feat) context features; z: (N, latent); m: (N,) on the context's scale.
+      context: (L, feat) context features the posterior is inferred from; z: (N, latent);
+        m: (N,) on the context's scale.
       anchor_mean: (latent,) μᵢ, held fixed.
-      mask: optional (N,) weights in {0, 1}.
+      mask: optional (L,) weights in {0, 1} of the context.
+      sample_mask: optional (N,) weights of the samples; defaults to ``mask``.
     Returns:
       (loss, grads as [(d kernel, d bias), ...], (posterior mean, posterior variance)).
     """
     x = np.asarray(context, np.float64)
     z, m = np.asarray(z, np.float64), np.asarray(m, np.float64)
-    w = np.ones(len(m)) if mask is None else np.asarray(mask, np.float64)
+    w = np.ones(len(x)) if mask is None else np.asarray(mask, np.float64)
+    sample_mask = mask if sample_mask is None else sample_mask
+    ws = np.ones(len(m)) if sample_mask is None else np.asarray(sample_mask, np.float64)
     if config.baseline:  # m is data: the baseline shifts it and changes no derivative
-        m = m - np.sum(w * m) / max(np.sum(w), 1.0)
+        m = m - np.sum(ws * m) / max(np.sum(ws), 1.0)
     inputs, pre_acts = [], []
     for i, (kernel, bias) in enumerate(layers):
         inputs.append(x)
@@ -67,13 +72,25 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
     var = np.where(has_data, 1.0 / np.where(has_data, total, 1.0), 1.0)
     mu = np.where(has_data, var * (mean_n * precision).sum(0), 0.0)
     diff = z - mu
-    prob = np.exp(-0.5 * np.sum(diff**2 / var + np.log(2 * np.pi * var), axis=-1))
+    log_p = -0.5 * np.sum(diff**2 / var + np.log(2 * np.pi * var), axis=-1)
     anchor = np.asarray(anchor_mean, np.float64)
-    loss = (-config.alpha_1 * np.sum(w * prob * m) + config.alpha_2 * np.sum(1.0 / var)
+    # prob(zₙ) and d(first term) / d log pₙ, per OODConfig.prob_form
+    if config.prob_form == "density":
+        prob = np.exp(log_p)
+        g_logp = -config.alpha_1 * ws * m * prob
+    elif config.prob_form == "log":
+        prob = log_p
+        g_logp = -config.alpha_1 * ws * m
+    else:  # "normalised": sₙ = pₙ / Σ p, so d Σ s·m / d log pₖ = sₖ (mₖ − Σ s·m)
+        kept = ws > 0
+        top = np.max(log_p[kept]) if kept.any() else 0.0
+        shifted = ws * np.exp(log_p - top)
+        prob = shifted / max(np.sum(shifted), 1e-30)
+        g_logp = -config.alpha_1 * prob * (ws * m - np.sum(ws * prob * m))
+    loss = (-config.alpha_1 * np.sum(ws * prob * m) + config.alpha_2 * np.sum(1.0 / var)
             + config.alpha_3 * np.sum((mu - anchor) ** 2))
 
     # Backward: loss → (μ, σ²) → (Σ precision, Σ mean·precision) → factors → MLP.
-    g_logp = -config.alpha_1 * w * m * prob  # (N,)
     g_mu = (g_logp[:, None] * diff / var).sum(0) + 2 * config.alpha_3 * (mu - anchor)
     g_var = ((g_logp[:, None] * 0.5 * (diff**2 / var**2 - 1.0 / var)).sum(0)
              - config.alpha_2 / var**2)
@@ -116,14 +133,18 @@ class Adam:
 
 
 def round_update(layers, adam: Adam, context, z, m, anchor_mean, config: OODConfig,
-                 mask=None):
-    """``config.grad_steps`` Adam steps on L_OOD; returns (layers, posterior, last loss)."""
+                 mask=None, sample_mask=None, next_context=None, next_mask=None):
+    """``config.grad_steps`` Adam steps on L_OOD; returns (layers, posterior over
+    ``next_context`` (default: ``context``), last loss)."""
     loss = np.nan
     for _ in range(config.grad_steps):
-        loss, grads, _ = ood_loss_and_grad(layers, context, z, m, anchor_mean, config, mask)
+        loss, grads, _ = ood_loss_and_grad(layers, context, z, m, anchor_mean, config, mask,
+                                           sample_mask)
         layers = adam.step(layers, grads)
-    out = _encode(layers, context)
-    return layers, posterior(*out, mask), loss
+    if next_context is None:
+        next_context, next_mask = context, mask
+    out = _encode(layers, next_context)
+    return layers, posterior(*out, next_mask), loss
 
 
 def _encode(layers, context):
@@ -167,6 +188,7 @@ class OODAdapter:
         self.losses: list[float] = []
         self._round: list[tuple] = []  # (context, z, m, informative) of the current round
         self._explored: list[tuple] = []
+        self._sampled: tuple | None = None  # (context, mask) of the current posterior
 
     @property
     def exploring(self) -> bool:
@@ -194,6 +216,7 @@ class OODAdapter:
             if self.seen == self.explore_steps:
                 ctx = np.stack([c for c, _ in self._explored])
                 mask = np.array([w for _, w in self._explored])
+                self._sampled = (ctx, mask)  # whose posterior the next zₙ come from
                 self.mean, self.variance = posterior(*_encode(self.layers, ctx), mask)
                 self.mean_path.append(self.mean.copy())
                 self.updates += 1
@@ -201,8 +224,12 @@ class OODAdapter:
         self._round.append((context, self.z.copy(), m, float(informative)))
         if len(self._round) == self.config.samples:
             ctx, z, m_all, mask = (np.stack([r[i] for r in self._round]) for i in range(4))
+            mode = self.config.posterior_context  # as the JAX loop's
+            loss_ctx = (ctx, mask) if mode == "round" else self._sampled
+            self._sampled = self._sampled if mode == "explored" else (ctx, mask)
             self.layers, (self.mean, self.variance), loss = round_update(
-                self.layers, self.adam, ctx, z, m_all, self.mean, self.config, mask)
+                self.layers, self.adam, loss_ctx[0], z, m_all, self.mean, self.config,
+                loss_ctx[1], mask, *self._sampled)
             self.mean_path.append(self.mean.copy())
             self.losses.append(float(loss))
             self.updates += 1

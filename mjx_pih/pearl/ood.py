@@ -8,6 +8,10 @@ L_OOD = −α₁ Σₙ prob(zₙ)·mₙ + α₂ Σ_d 1/σ_d² + α₃ Σ_d (μ_d
 
 μ, σ² the posterior of the copy over the round's N transitions, μᵢ the mean the round's zₙ
 were drawn from. The updated copy's posterior over those N transitions is the next round's.
+Measured deviations, named in OODConfig (docs/decisions.md): ``posterior_context`` infers
+L_OOD's posterior from the context the zₙ's posterior came from (at a round's first step
+prob(zₙ) is then their sampling density) or always from the exploration episode, and
+``prob_form`` puts the log-density or the self-normalised density in the first term.
 A trial stops at its first success (its encoder and posterior freeze; later successes do not
 count). Tasks × trials run as one ``lax.scan`` over rounds with the encoder copies and their
 Adam states batched, so one compile serves any task set of the same size.
@@ -22,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_pih.ood_config import OODConfig
+from mjx_pih.ood_config import POSTERIOR_CONTEXTS, PROB_FORMS, OODConfig
 from mjx_pih.pearl.context import context_features
 from mjx_pih.pearl.networks import sample_action
 from mjx_pih.pearl.posterior import (
@@ -67,11 +71,22 @@ class OODWeights(NamedTuple):
     alpha_3: jax.Array
     learning_rate: jax.Array
     baseline: jax.Array
+    prob_form: jax.Array  # index into PROB_FORMS
+    posterior_context: jax.Array  # index into POSTERIOR_CONTEXTS
+
+
+def _code(config, name: str, choices: tuple[str, ...]):
+    """A choice field as its index (an OODConfig's name, or OODWeights' traced code)."""
+    value = getattr(config, name)
+    return choices.index(value) if isinstance(value, str) else value
 
 
 def weights_of(config: OODConfig) -> OODWeights:
-    """The config's weights, learning rate and baseline as float32 arrays."""
-    return OODWeights(*(jnp.float32(getattr(config, f)) for f in OODWeights._fields))
+    """The config's weights, learning rate, baseline and choices as float32 arrays."""
+    codes = {"prob_form": _code(config, "prob_form", PROB_FORMS),
+             "posterior_context": _code(config, "posterior_context", POSTERIOR_CONTEXTS)}
+    return OODWeights(*(jnp.float32(codes.get(f, getattr(config, f, None)))
+                        for f in OODWeights._fields))
 
 
 def optimizer(config: OODConfig | OODWeights) -> optax.GradientTransformation:
@@ -86,25 +101,36 @@ def posterior_of(encoder_apply, encoder_params, context, mask=None) -> Gaussian:
 
 
 def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
-             config: OODConfig | OODWeights, mask=None):
+             config: OODConfig | OODWeights, mask=None, sample_mask=None):
     """L_OOD of one trial's round.
 
     Args:
       encoder_params: the trial's encoder copy.
       encoder_apply: ``(params, context) -> (mean, variance)`` per transition.
-      context: (N, feat) context features of the round's transitions.
-      z: (N, latent) the latent each transition acted on.
+      context: (L, feat) context features the posterior is inferred from (the round's N
+        transitions, or another context: ``OODConfig.posterior_context``).
+      z: (N, latent) the latent each of the round's transitions acted on.
       m: (N,) their motion towards the hole, on the context's scale.
       anchor_mean: (latent,) μᵢ, the mean the zₙ were drawn from (held fixed).
-      config: an OODConfig, or OODWeights (only the α and the baseline are read).
-      mask: optional (N,) weights in {0, 1}; masked transitions count in no term.
+      config: an OODConfig, or OODWeights (the α, the baseline and prob_form are read).
+      mask: optional (L,) weights in {0, 1} of the context's transitions.
+      sample_mask: optional (N,) weights of the samples in the first term; defaults to
+        ``mask`` (the context is the round's). Masked transitions count in no term.
     Returns:
-      (loss, (posterior, terms)) — the scalar L_OOD, the copy's posterior over the round and
-      the (3,) weighted terms (ascent, width, anchor) that sum to the loss.
+      (loss, (posterior, terms)) — the scalar L_OOD, the copy's posterior over the context
+      and the (3,) weighted terms (ascent, width, anchor) that sum to the loss.
     """
     post = posterior_of(encoder_apply, encoder_params, context, mask)
-    prob = jnp.exp(log_density(z, post))  # density of each zₙ under the current posterior
-    weight = jnp.ones_like(m) if mask is None else mask
+    sample_mask = mask if sample_mask is None else sample_mask
+    weight = jnp.ones_like(m) if sample_mask is None else sample_mask
+    log_p = log_density(z, post)  # of each zₙ under the current posterior
+    # self-normalised: density / Σ density over the round, shifted by the largest log-density
+    # so that a posterior far from every zₙ still weighs them (the plain density underflows)
+    top = jax.lax.stop_gradient(jnp.max(jnp.where(weight > 0, log_p, -jnp.inf)))
+    shifted = weight * jnp.exp(log_p - jnp.where(jnp.isfinite(top), top, 0.0))
+    normalised = shifted / jnp.maximum(jnp.sum(shifted), 1e-30)
+    form = _code(config, "prob_form", PROB_FORMS)
+    prob = jnp.where(form == 0, jnp.exp(log_p), jnp.where(form == 1, log_p, normalised))
     mean_m = jnp.sum(weight * m) / jnp.maximum(jnp.sum(weight), 1.0)
     m = m - config.baseline * mean_m  # the config's bool or a traced 0 / 1
     ascent = -config.alpha_1 * jnp.sum(weight * prob * m)
@@ -114,12 +140,15 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
 
 
 def round_update(encoder_apply, config: OODConfig, encoder_params, opt_state, context, z, m,
-                 anchor_mean, mask=None, weights: OODWeights | None = None):
+                 anchor_mean, mask=None, weights: OODWeights | None = None, sample_mask=None,
+                 next_context=None, next_mask=None):
     """``config.grad_steps`` Adam steps on L_OOD for one trial's round.
 
     ``weights``: α and learning rate to use instead of the config's (may be traced).
-    Returns (encoder_params, opt_state, posterior of the updated copy over the round, the
-    (2, 3) loss terms at the first and the last step)."""
+    ``context``/``mask``: what L_OOD's posterior is inferred from (``ood_loss``);
+    ``next_context``/``next_mask``: what the returned posterior is inferred from (default:
+    the same). Returns (encoder_params, opt_state, posterior of the updated copy, the (2, 3)
+    loss terms at the first and the last step)."""
     weights = config if weights is None else weights
     tx = optimizer(weights)
     grad_fn = jax.value_and_grad(ood_loss, has_aux=True)
@@ -127,13 +156,15 @@ def round_update(encoder_apply, config: OODConfig, encoder_params, opt_state, co
     def step(carry, _):
         params, opt = carry
         (_, (_, terms)), grads = grad_fn(params, encoder_apply, context, z, m, anchor_mean,
-                                         weights, mask)
+                                         weights, mask, sample_mask)
         updates, opt = tx.update(grads, opt, params)
         return (optax.apply_updates(params, updates), opt), terms
 
     (encoder_params, opt_state), terms = jax.lax.scan(
         step, (encoder_params, opt_state), None, length=config.grad_steps)
-    post = posterior_of(encoder_apply, encoder_params, context, mask)
+    if next_context is None:
+        next_context, next_mask = context, mask
+    post = posterior_of(encoder_apply, encoder_params, next_context, next_mask)
     return encoder_params, opt_state, post, terms[jnp.array([0, -1])]
 
 
@@ -197,15 +228,27 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
         explore_body, (first, found),
         (jnp.arange(1, explore + 1), jax.random.split(k_explore, explore)))
     explored = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), explored)  # (n, steps, ...)
-    post = jax.vmap(posterior_of, (None, None, 0))(encoder_apply, params["encoder"],
-                                                   features(explored))
+    # Contexts padded to one length L with a mask: the exploration's and the rounds' differ.
+    length = max(explore, config.samples)
+
+    def padded(ctx):
+        pad = length - ctx.shape[1]
+        mask = jnp.concatenate([jnp.ones(ctx.shape[:2]), jnp.zeros((n, pad))], axis=1)
+        return jnp.pad(ctx, ((0, 0), (0, pad), (0, 0))), mask
+
+    # the context whose posterior the next round samples from (posterior_context)
+    sampled, sampled_mask = padded(features(explored))
+    post = jax.vmap(posterior_of, (None, None, 0, 0))(encoder_apply, params["encoder"],
+                                                      sampled, sampled_mask)
+    code = jnp.asarray(_code(config if weights is None else weights, "posterior_context",
+                             POSTERIOR_CONTEXTS))
     # Each trial its own encoder copy and Adam state.
     encoders = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), params["encoder"])
     opt_states = jax.vmap(optimizer(config).init)(encoders)
     update = jax.vmap(functools.partial(round_update, encoder_apply, config, weights=weights))
 
     def round_body(carry, inputs):
-        state, encoders, opt_states, post, found = carry
+        state, encoders, opt_states, post, found, sampled, sampled_mask = carry
         r, k = inputs
         k_z, k_a = jax.random.split(k)
 
@@ -223,15 +266,22 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
              jax.random.split(k_a, config.samples)))
         trans, z = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), (trans, z))
         m = trans.motion * scales["signal"]
-        new_encoders, new_opt, new_post, terms = update(encoders, opt_states, features(trans),
-                                                        z, m, post.mean)
+        fresh, fresh_mask = padded(features(trans))
+        # L_OOD's posterior: the round's new transitions ("round", the paper) or the context
+        # the zₙ's posterior came from; the next posterior: the new ones but for "explored"
+        loss_ctx, loss_mask = select(code == 0, (fresh, fresh_mask), (sampled, sampled_mask))
+        next_ctx, next_mask = select(code == 2, (sampled, sampled_mask), (fresh, fresh_mask))
+        new_encoders, new_opt, new_post, terms = update(
+            encoders, opt_states, loss_ctx, z, m, post.mean, loss_mask,
+            sample_mask=jnp.ones(z.shape[:2]), next_context=next_ctx, next_mask=next_mask)
         active = found[0] == never  # a solved trial keeps what it had
-        encoders, opt_states, post = select(active, (new_encoders, new_opt, new_post),
-                                            (encoders, opt_states, post))
-        return (state, encoders, opt_states, post, found), (post, terms)
+        encoders, opt_states, post, sampled, sampled_mask = select(
+            active, (new_encoders, new_opt, new_post, next_ctx, next_mask),
+            (encoders, opt_states, post, sampled, sampled_mask))
+        return (state, encoders, opt_states, post, found, sampled, sampled_mask), (post, terms)
 
-    (_, _, _, _, (first_success, success_obs)), (posts, terms) = jax.lax.scan(
-        round_body, (state, encoders, opt_states, post, found),
+    (_, _, _, _, (first_success, success_obs), _, _), (posts, terms) = jax.lax.scan(
+        round_body, (state, encoders, opt_states, post, found, sampled, sampled_mask),
         (jnp.arange(rounds), jax.random.split(k_rounds, rounds)))
     mean_path = jnp.concatenate([post.mean[:, None], jnp.moveaxis(posts.mean, 0, 1)], axis=1)
     var_path = jnp.concatenate([post.variance[:, None], jnp.moveaxis(posts.variance, 0, 1)],
