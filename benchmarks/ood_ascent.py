@@ -13,15 +13,19 @@ action, one episode with the hole out of the way): if no z carries the peg 30–
 ascent cannot reach holes there either.
 
 GPU runs of record (the three run-of-record MP exports, the paper's 20 trials and 7 000
-steps), as two device commands of < 10 min each — the ascent with the flags' setting and
-three more in one program (``--sweep``), then the reach maps and plain adaptation:
+steps), as two device commands of < 10 min each — the ascent with the paper's reading (the
+defaults) and the three best CPU candidates in one program (``--sweep``: self-normalised
+prob with a weaker anchor, over the round's or the exploration's context; docs/decisions.md,
+"OOD latent ascent: why the paper's reading does not move"), then the reach maps and plain
+adaptation:
 
   python -m benchmarks.ood_ascent \\
       benchmarks/results/record/exports/mp_paper_h100/seed0 \\
       benchmarks/results/record/exports/mp_paper_h100/seed1 \\
       benchmarks/results/record/exports/mp_paper_h100/seed2 \\
       --trials 20 --per-radius 4 --ood-holes 8 --budget 7000 --methods ascent \\
-      --sweep 1,1e-3,1,3e-4 1,1e-3,1,1e-4,1 1,1e-3,100,1e-4 \\
+      --sweep 1,1e-3,0.01,1e-3,0,normalised,round 1,1e-3,0.1,1e-3,0,normalised,round \\
+              1,1e-3,0.01,1e-3,0,normalised,explored \\
       --out benchmarks/results/ood_ascent_h100.json --plot benchmarks/results/ood_ascent_h100
   python -m benchmarks.ood_ascent <the same three exports> \\
       --trials 20 --per-radius 4 --ood-holes 8 --budget 7000 --methods plain \\

@@ -23,7 +23,11 @@ Choices not fixed by the paper (it gives N = 100 and the 7 000-step horizon of i
 * α₁..α₃ and the 30 steps per round: the hidden-goal probe (``mjx_pih.probe``, goals ~1.9
   from the start against 1.0 in training, 8 trials on each of 3 goals, budget 3 000, its
   64 × 64 encoder at learning rate 1e-2) solves 62–88 % per goal, plain adaptation 0 %;
-  α₃ = 10…1000 or α₂ = 1e-2 there: 12–75 %. Not yet tuned on peg-in-hole.
+  α₃ = 10…1000 or α₂ = 1e-2 there: 12–75 %. On peg-in-hole the paper's reading gets no
+  gradient from the first term (a round's posterior starts far from its zₙ, and with the
+  density σ collapses whatever α₂ ≤ 1): ``prob_form`` and ``posterior_context`` name the
+  measured deviations; docs/decisions.md, "OOD latent ascent: why the paper's reading does
+  not move".
 * The exploration before the first round is one episode on one z ~ N(0, I), as
   trajectory-based adaptation's first trajectory.
 """
@@ -46,7 +50,8 @@ class OODConfig:
     alpha_1: float = 1.0
     """α₁: weight of −Σₙ prob(zₙ)·mₙ, which pulls the posterior towards z of high m."""
     alpha_2: float = 1e-3
-    """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore."""
+    """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore (with the
+    density the first term also scales as 1/σ²: docs/decisions.md)."""
     alpha_3: float = 1.0
     """α₃: weight of Σ_d (μ_d − sg(μᵢ,d))², which keeps each round's move of μ small."""
     samples: int = 100
