@@ -23,7 +23,11 @@ Choices not fixed by the paper (it gives N = 100 and the 7 000-step horizon of i
 * α₁..α₃ and the 30 steps per round: the hidden-goal probe (``mjx_pih.probe``, goals ~1.9
   from the start against 1.0 in training, 8 trials on each of 3 goals, budget 3 000, its
   64 × 64 encoder at learning rate 1e-2) solves 62–88 % per goal, plain adaptation 0 %;
-  α₃ = 10…1000 or α₂ = 1e-2 there: 12–75 %. Not yet tuned on peg-in-hole.
+  α₃ = 10…1000 or α₂ = 1e-2 there: 12–75 %. On peg-in-hole the paper's reading gets no
+  gradient from the first term (a round's posterior starts far from its zₙ, and with the
+  density σ collapses whatever α₂ ≤ 1): ``prob_form`` and ``posterior_context`` name the
+  measured deviations; docs/decisions.md, "OOD latent ascent: why the paper's reading does
+  not move".
 * The exploration before the first round is one episode on one z ~ N(0, I), as
   trajectory-based adaptation's first trajectory.
 """
@@ -33,6 +37,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+PROB_FORMS = ("density", "log", "normalised")
+"""How prob(zₙ) enters L_OOD's first term (``OODConfig.prob_form``); index = traced code."""
+POSTERIOR_CONTEXTS = ("round", "sampled", "explored")
+"""Whose context gives L_OOD's posterior (``OODConfig.posterior_context``); index = code."""
+
 
 @dataclasses.dataclass(frozen=True)
 class OODConfig:
@@ -41,7 +50,8 @@ class OODConfig:
     alpha_1: float = 1.0
     """α₁: weight of −Σₙ prob(zₙ)·mₙ, which pulls the posterior towards z of high m."""
     alpha_2: float = 1e-3
-    """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore."""
+    """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore (with the
+    density the first term also scales as 1/σ²: docs/decisions.md)."""
     alpha_3: float = 1.0
     """α₃: weight of Σ_d (μ_d − sg(μᵢ,d))², which keeps each round's move of μ small."""
     samples: int = 100
@@ -56,6 +66,13 @@ class OODConfig:
     at the default weights the median first term after a round's last step is −0.000, the
     posterior has left its samples. With the baseline only the z of above-average m
     attract."""
+    prob_form: str = "density"
+    """prob(zₙ) in the first term: the paper's "density", "log" density or "normalised"
+    (density / its sum over the round); docs/decisions.md, "OOD latent ascent"."""
+    posterior_context: str = "round"
+    """L_OOD's posterior over the paper's "round" (its N new transitions), the "sampled"
+    context (the one the zₙ's posterior came from) or the "explored" episode's (always);
+    docs/decisions.md, "OOD latent ascent"."""
     learning_rate: float = 1e-4
     """Adam learning rate of the encoder copy (see the module notes)."""
     grad_steps: int = 30
@@ -71,6 +88,11 @@ class OODConfig:
         if not isinstance(self.baseline, bool):
             raise ValueError(  # noqa: TRY004 - every bad setting is a ValueError
                 f"OODConfig.baseline must be True or False, got {self.baseline!r}")
+        for name, choices in (("prob_form", PROB_FORMS),
+                              ("posterior_context", POSTERIOR_CONTEXTS)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"OODConfig.{name} must be one of {choices}, "
+                                 f"got {getattr(self, name)!r}")
         for name in ("samples", "grad_steps", "step_budget"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
