@@ -156,6 +156,7 @@ def test_deploy_cli_ood_runs_without_jax(exported, tmp_path):
     code = ("import sys; from mjx_pih.deploy.cli import main\n"
             f"rc = main([{out!r}, '--ood', '--ood-radius-mm', '20', '--episodes', '1', "
             f"'--steps', '90', '--ood-samples', '20', '--ood-grad-steps', '2', '--quiet', "
+            f"'--ood-prob-form', 'normalised', '--ood-posterior-context', 'explored', "
             f"'--out', {str(summary_path)!r}])\n"
             "print('JAXFREE', not any(m == 'jax' or m.startswith(('jax.', 'flax', 'optax')) "
             "for m in sys.modules), rc)\n")
@@ -164,6 +165,8 @@ def test_deploy_cli_ood_runs_without_jax(exported, tmp_path):
     assert "JAXFREE True 0" in proc.stdout, proc.stdout + proc.stderr
     summary = json.loads(summary_path.read_text())
     assert summary["ood"]["radius_mm"] == 20.0 and summary["ood"]["samples"] == 20
+    assert (summary["ood"]["prob_form"], summary["ood"]["posterior_context"]) == (
+        "normalised", "explored")
     assert summary["safety_stops"] == 0
     episode = summary["per_episode"][0]
     np.testing.assert_allclose(np.linalg.norm(episode["task_mm"]), 20.0, rtol=1e-5)

@@ -45,6 +45,7 @@ from mjx_pih.cli_args import (
     write_text_atomically,
 )
 from mjx_pih.deploy.m_agreement import MotionAgreement
+from mjx_pih.ood_config import POSTERIOR_CONTEXTS, PROB_FORMS
 
 MM = 1e-3
 
@@ -81,7 +82,8 @@ def _ood_setup(args, manifest: dict):
         raise ValueError("--ood needs m in the context (variant MP or MR, sensor camera)")
     fields = {"samples": args.ood_samples, "learning_rate": args.ood_lr,
               "grad_steps": args.ood_grad_steps, "step_budget": args.steps,
-              "baseline": args.ood_baseline or None}
+              "baseline": args.ood_baseline or None, "prob_form": args.ood_prob_form,
+              "posterior_context": args.ood_posterior_context}
     if args.ood_alphas is not None:
         fields.update(zip(("alpha_1", "alpha_2", "alpha_3"), args.ood_alphas))
     config = OODConfig(**{k: v for k, v in fields.items() if v is not None})
@@ -165,6 +167,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     ood.add_argument("--ood-grad-steps", type=int, default=None, help="Adam steps per round")
     ood.add_argument("--ood-baseline", action="store_true",
                      help="subtract the round's mean m in L_OOD (OODConfig.baseline)")
+    ood.add_argument("--ood-prob-form", choices=PROB_FORMS, default=None,
+                     help="how prob(z_n) enters L_OOD (OODConfig.prob_form; paper: density)")
+    ood.add_argument("--ood-posterior-context", choices=POSTERIOR_CONTEXTS, default=None,
+                     help="whose context gives L_OOD's posterior (OODConfig."
+                          "posterior_context; paper: round)")
     args = parser.parse_args(argv)
     if args.shape != "CPSH" and args.robot is not None:
         parser.error("--shape picks the simulated robot's peg and hole; a --robot brings "
