@@ -23,6 +23,7 @@ def test_every_decisions_reference_names_a_section():
     for path in _sources():
         with open(path) as f:
             for section in REFERENCE.findall(f.read()):
+                section = " ".join(section.split())  # a docstring may wrap the name
                 references += 1
                 if not any(h.startswith(section.rstrip(".")) for h in headings):
                     missing.append(f"{os.path.relpath(path, ROOT)}: {section!r}")
