@@ -230,6 +230,18 @@ def test_resume_equals_uninterrupted(env, tmp_path):
                                                                 / "4") / 2
     with pytest.raises(ValueError, match="either step or best"):
         restore_params(str(tmp_path / "cut"), env, TINY, tasks, step=2, best=True)
+    # TensorBoard gets the configs as hparams beside the final metrics
+    assert list((tmp_path / "full" / "tb" / "hparams").glob("events.out.tfevents.*"))
+
+
+def test_hparams_are_flat_scalars_of_both_configs(env):
+    from mjx_pih.pearl.loop import hparams
+
+    flat = hparams(TINY, env.config)
+    assert flat["pearl.grad_steps"] == TINY.grad_steps
+    assert flat["pearl.hidden"] == "[32, 32]"
+    assert any(k.startswith("env.") for k in flat)
+    assert all(isinstance(v, (bool, int, float, str)) for v in flat.values())
 
 
 def _disk_bytes(path):

@@ -834,6 +834,10 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
             if sealer is not None:
                 sealer.close()
         if writer is not None:
+            if rows:  # the configs beside the last row's metrics (a batch: their mean)
+                final = {f"hparam/{k}": float(np.mean(v)) for k, v in rows[-1].items()
+                         if k != "iteration" and np.size(v) and np.all(np.isfinite(v))}
+                writer.add_hparams(hparams(config, env.config), final, name="hparams")
             writer.close()
     jax.block_until_ready(state)
     return RunResult(policy_factory(trainer), trainer, state, best, rows, names, done,
@@ -1117,6 +1121,13 @@ def _write_rows(run_dir, rows):
         for r in rows:
             w.writerow({k: r.get(k, "") for k in keys})
     os.replace(tmp, os.path.join(run_dir, "metrics.csv"))
+
+
+def hparams(config, env_config) -> dict[str, Any]:
+    """The run's configs as TensorBoard hparams: dotted field names, lists as text."""
+    flat = _flat(run_record(config, env_config))
+    return {k: v if isinstance(v, (bool, int, float, str)) else json.dumps(v)
+            for k, v in flat.items() if v is not None}
 
 
 def _tensorboard(run_dir):
