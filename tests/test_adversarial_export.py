@@ -28,7 +28,7 @@ from _adversarial import (
     sign,
     write_variant,
 )
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from mjx_pih.deploy import export_format as ef
@@ -163,6 +163,10 @@ def test_fuzzed_manifest_edits(exports, tmp_path_factory, variant, data):
     paths = sorted(leaf_paths(exports[variant][1]), key=repr)
     path = data.draw(st.sampled_from(paths), label="path")
     value = data.draw(st.just(MISSING) | JSON, label="value")
+    manifest = exports[variant][1]
+    # an entry replaced by its own value is no edit (the manifest's JSON is unchanged)
+    assume(json.dumps(mutate(manifest, path, value), sort_keys=True)
+           != json.dumps(manifest, sort_keys=True))
     check_edit(exports, tmp_path_factory.mktemp("fuzz"), variant, path, value)
 
 
