@@ -208,6 +208,7 @@ def test_nonfinite_env_is_reset_and_counted(physics):
     assert float(again.metrics["nonfinite_reset"].sum()) == 0
 
 
+@pytest.mark.slow
 def test_thousand_tasks_no_nan_and_no_retrace(env):
     counter = collections.Counter()
 
@@ -248,6 +249,7 @@ def test_brax_reset_samples_training_distribution(env):
     assert np.all(task[:, 2] == 0)
 
 
+@pytest.mark.slow
 def test_brax_training_wrappers_drive_the_env(env):
     from brax.envs.wrappers.training import wrap
 

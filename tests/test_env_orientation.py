@@ -81,6 +81,7 @@ def test_reward_counts_the_yaw_error(rollout):
     assert abs(yaw[3]) == pytest.approx(20 * DEG * cfg.yaw_motion_scale, rel=0.05)
 
 
+@pytest.mark.slow
 def test_position_only_reward_when_yaw_reward_is_off():
     cfg = EnvConfig(variant="orientation", yaw_reward=False)
     env = PegInHoleEnv(cfg)

@@ -25,6 +25,7 @@ def _train_and_adapt(env, config, tasks, iterations, steps=40, trials=8, determi
     return float(jnp.mean(result.first_success <= steps))
 
 
+@pytest.mark.slow
 def test_sac_learns_single_goal_reaching():
     env = PointGoalEnv()
     tasks = np.array([[1.0, 0.0, 0.0]], np.float32)
@@ -47,6 +48,7 @@ def hidden_goal_results():
             for name, ctx in (("pearl", True), ("no_context", False))}
 
 
+@pytest.mark.slow
 def test_pearl_infers_hidden_goal_above_no_context(hidden_goal_results):
     # The observation is the same for every goal: only the context tells them apart.
     pearl, baseline = hidden_goal_results["pearl"], hidden_goal_results["no_context"]

@@ -244,6 +244,7 @@ def _round_data(seed, n=30, feat=5, latent=2):
             (rng.uniform(size=n) > 0.2).astype(np.float64))
 
 
+@pytest.mark.slow
 def test_numpy_backward_pass_matches_jax_grad():
     config = OODConfig(alpha_1=1.3, alpha_2=0.02, alpha_3=0.7)
     with jax.enable_x64(True):

@@ -122,6 +122,7 @@ def _norm(tree):
     return float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(tree)))
 
 
+@pytest.mark.slow
 def test_encoder_gradient_only_from_critic_and_kl(setup):
     _nets, params, (posterior, critic_loss, actor_loss, alpha_loss, _, _), t, context = setup
     key = jax.random.PRNGKey(1)

@@ -111,6 +111,7 @@ def test_window_context_is_one_envs_consecutive_steps(env):
                                       env.config.episode_length))
 
 
+@pytest.mark.slow
 def test_joint_variants_equal_separate_runs(env):
     """One vmapped iteration over variant codes trains OP, MP and MR exactly as three runs
     with the variant fixed in the config (same keys, same start)."""
@@ -156,6 +157,7 @@ def test_gradient_clipping_bounds_what_adam_sees(env):
         PearlConfig(max_grad_norm=-1.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sac_form", ["target_q", "v_network"])
 def test_flat_optimizer_and_unroll_make_the_same_updates(env, sac_form):
     """flat_optimizer (one Adam over a flattened vector) and update_unroll change how the
@@ -248,6 +250,7 @@ def _disk_bytes(path):
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
+@pytest.mark.slow
 def test_time_cap_stops_with_a_checkpoint_and_resume_finishes(env, tmp_path):
     run = str(tmp_path / "capped")
     capped = dataclasses.replace(OPTIONS, max_train_s=1e-9)  # stops after its first iteration
@@ -265,6 +268,7 @@ def test_existing_run_dir_needs_resume(env, tmp_path):
         _train(env, cfg, str(tmp_path / "r"))
 
 
+@pytest.mark.slow
 def test_nan_stops_with_iteration_and_last_good_checkpoint_resumes(env, tmp_path):
     run = str(tmp_path / "nan")
     faulty = dataclasses.replace(OPTIONS, fault_at_iteration=3)
