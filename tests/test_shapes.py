@@ -215,6 +215,7 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
     assert code == 0 and made == ["GPCS"]
     summary = json.loads(out.read_text())
     assert summary["shape"] == "GPCS" and len(summary["per_episode"]) == 1
+    assert summary["device"] == "cpu" and summary["command"].startswith("mjx-pih-deploy ")
 
 
 def test_capture_benchmark_counts_outcomes():

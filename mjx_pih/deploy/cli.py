@@ -32,6 +32,7 @@ import dataclasses
 import importlib
 import json
 import os
+import platform
 import sys
 import time
 
@@ -374,6 +375,9 @@ def main(argv=None, make_robot=None) -> int:
     steps = np.array([r.steps for r in results])
     total_steps = int(steps.sum())
     summary = {
+        # the NumPy runner and the simulated robot run on this host's CPU
+        "device": "cpu", "host": platform.node(), "platform": platform.platform(),
+        "command": " ".join(["mjx-pih-deploy", *(sys.argv[1:] if argv is None else argv)]),
         "export_dir": os.path.abspath(args.export_dir),
         "export_signed": export_format.is_signed(manifest),
         "variant": manifest["variant"], "sensor": manifest["sensor"], "shape": args.shape,
