@@ -12,10 +12,14 @@ Measured (compile excluded on both sides):
 * ours: env steps/s and updates/s of whole iterations, and the update rate alone, from the
   time difference of iterations with ``grad_steps`` and ``2 · grad_steps``.
 
-brax 0.14.2's agents call ``jax.device_put_replicated``, which jax >= 0.10 removed; the shim
-below stacks the value once per device, which is what it did.
-
-  python -m benchmarks.brax_sac_peer --out benchmarks/results/brax_sac_peer.json
+Like with like: the physics costs more while the peg touches the plate, and the timed epochs
+of both learners run near-random policies, which from the 10 mm start rarely touch it (about
+1 % of steps with |F_z| > 1 N), while a trained policy goes down and slides on the plate (the
+spiral search, a stand-in: about 60 %). ``--pressing`` times both learners on
+``PressingEnv``, whose vertical action is mapped from [−1, 1] to [−1, 0] (press or hold, never
+lift), so near-random actions stay on the plate too; the JSON records the contact fractions
+of random actions on the env that was timed and of the spiral search. ``--env-set`` changes
+any ``EnvConfig`` field for both (``mjx_impl=warp``: the other backend).
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.common import default_commit, run_header, write_result
+from mjx_pih import overrides
+from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.pearl import loop
@@ -46,6 +52,38 @@ def install_device_put_replicated_shim() -> bool:
 
     jax.device_put_replicated = device_put_replicated
     return True
+
+
+class PressingEnv(PegInHoleEnv):
+    """The env with its vertical action mapped to [−1, 0]: any policy presses or holds."""
+
+    def step(self, state, action):
+        return super().step(state, action.at[2].set(0.5 * (action[2] - 1.0)))
+
+
+def contact_fractions(env, tasks, key) -> dict:
+    """Mean fraction of agent steps with |F_z| > 1 N over one episode per task: uniform random
+    actions (the timed epochs' near-random policies) and the spiral search (a trained-like
+    contact profile: down onto the plate, then sliding on it)."""
+    from mjx_pih.scripted import spiral_search
+
+    length = env.config.episode_length
+    k_reset, k_act, k_spiral = jax.random.split(key, 3)
+
+    @jax.jit
+    def random_rollout(tasks):
+        state = jax.vmap(env.reset_task)(jax.random.split(k_reset, tasks.shape[0]), tasks)
+        actions = jax.random.uniform(k_act, (length, tasks.shape[0], env.action_size),
+                                     minval=-1.0, maxval=1.0)
+
+        def body(state, action):
+            state = jax.vmap(env.step)(state, action)
+            return state, jnp.abs(state.info["force_torque"][:, 2]) > 1.0
+
+        return jax.lax.scan(body, state, actions)[1].mean()
+
+    spiral = jax.jit(lambda t: spiral_search(env, t, k_spiral).contact_fraction.mean())
+    return {"random_actions": float(random_rollout(tasks)), "spiral_search": float(spiral(tasks))}
 
 
 def time_ours(config, env, train_tasks, iterations: int) -> dict:
@@ -72,20 +110,33 @@ def main(argv=None) -> int:
     parser.add_argument("--no-update-only", action="store_true",
                         help="skip timing ours at 2 · grad_steps (the update rate alone): "
                              "one compile less")
+    parser.add_argument("--pressing", action="store_true",
+                        help="time both learners on PressingEnv (actions never lift the peg)")
+    parser.add_argument("--env-set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="EnvConfig fields for both learners, e.g. start_height_mm=0.5 "
+                             "mjx_impl=warp")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/brax_sac_peer.json")
     args = parser.parse_args(argv)
     if args.iterations < 1 or args.num_envs < 1 or args.brax_epoch_steps < 1:
         parser.error("--iterations, --num-envs and --brax-epoch-steps must be >= 1")
+    try:
+        env_config = overrides.apply(EnvConfig(), args.env_set)
+    except ValueError as err:
+        parser.error(f"--env-set: {err}")
     shimmed = install_device_put_replicated_shim()
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac_train
 
     config = preset(args.preset)
-    env = PegInHoleEnv(EnvConfig())
+    env = (PressingEnv if args.pressing else PegInHoleEnv)(env_config)
     train_tasks = config.training_tasks(env.config)
     device = jax.devices()[0].device_kind
     print(f"device {device}; ours: preset={args.preset}", flush=True)
+    contact = contact_fractions(env, jnp.asarray(
+        tasks_lib.training_tasks(env.config, 64, seed=1)), jax.random.PRNGKey(2))
+    print(f"contact fraction (|F_z| > 1 N): random actions {contact['random_actions']:.2f}, "
+          f"spiral search {contact['spiral_search']:.2f}", flush=True)
 
     # Ours: whole iterations, and the update cost alone from grad_steps vs 2 · grad_steps.
     base = time_ours(config, env, train_tasks, args.iterations)
@@ -144,6 +195,9 @@ def main(argv=None) -> int:
         **run_header("brax_sac_peer", "benchmarks.brax_sac_peer", argv, args.commit),
         "shim_device_put_replicated": shimmed,
         "pearl_config": dataclasses.asdict(config),
+        "env_config_changes": overrides.changed(EnvConfig(), env_config),
+        "pressing": args.pressing,
+        "contact_fraction": contact,
         "ours": ours, "brax_sac": brax,
         "updates_per_s_ratio_ours_over_brax": ratio,
         "env_steps_per_s_ratio_ours_over_brax": ours["env_steps_per_s"] / brax_sps,
