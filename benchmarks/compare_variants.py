@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from mjx_pih import overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
@@ -446,8 +446,9 @@ def main(argv=None) -> int:
         base = overrides.apply(preset(args.preset, **fields), args.set)
     except ValueError as err:
         parser.error(str(err))
-    if args.eval_every < 0 or args.paper_trials < 1 or args.paper_trajectories < 1:
-        parser.error("--eval-every must be >= 0, --paper-trials and --paper-trajectories >= 1")
+    check_at_least(parser, args, 0, "eval_every", "sac_tasks")
+    check_at_least(parser, args, 1, "seeds", "adapt_steps", "trials", "test_tasks", "ood_tasks",
+                   "sac_iterations", "paper_trials", "paper_trajectories")
     points = None
     if args.sweep:
         if len(args.variants) != 1:

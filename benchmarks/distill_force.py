@@ -57,7 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import export_params, load_export
@@ -244,12 +244,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not os.path.isdir(args.export):
         parser.error(f"no export directory {args.export}")
-    for name in ("tasks", "steps", "meta_batch", "context_batch", "eval_tasks", "trials",
-                 "adapt_steps"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
-    if min(args.budgets) < 1 or not args.lr > 0:
-        parser.error("--budgets must be >= 1 and --lr > 0")
+    check_at_least(parser, args, 1, "budgets", "tasks", "steps", "meta_batch", "context_batch",
+                   "eval_tasks", "trials", "adapt_steps")
+    if not args.lr > 0:
+        parser.error("--lr must be > 0")
     header = run_header("distill_force", "benchmarks.distill_force", argv, args.commit)
     try:
         result = {**header, **run(args)}

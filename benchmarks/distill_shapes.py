@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from benchmarks.distill_force import spread
 from mjx_pih.deploy import cli
 from mjx_pih.deploy.collect import collect_on_robot
@@ -199,10 +199,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not os.path.isdir(args.export):
         parser.error(f"no export directory {args.export}")
-    for name in ("samples", "tasks", "steps", "meta_batch", "context_batch", "episodes",
-                 "adapt_steps"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    check_at_least(parser, args, 1, "samples", "tasks", "steps", "meta_batch", "context_batch",
+                   "episodes", "adapt_steps")
     if not args.lr > 0:
         parser.error("--lr must be > 0")
     header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)

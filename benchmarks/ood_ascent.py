@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.evaluation import steps_to_reach
@@ -388,11 +388,8 @@ def main(argv=None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--plot", help="figure path prefix")
     args = parser.parse_args(argv)
-    for name in ("per_radius", "trials", "reach_grid"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
-    if args.ood_holes < 0:
-        parser.error("--ood-holes must be >= 0")
+    check_at_least(parser, args, 1, "per_radius", "trials", "reach_grid")
+    check_at_least(parser, args, 0, "ood_holes")
     args.reach = args.reach or args.reach_only
     try:
         config = OODConfig(alpha_1=args.alphas[0], alpha_2=args.alphas[1],

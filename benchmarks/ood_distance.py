@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import default_commit, run_header, write_result
+from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
@@ -117,9 +117,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--plot")
     args = parser.parse_args(argv)
-    for name in ("per_ring", "trials", "steps"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    check_at_least(parser, args, 1, "per_ring", "trials", "steps")
     if args.steps < 100:
         parser.error("--steps must be >= 100 (the report is success within 100 steps)")
     for export in args.exports:

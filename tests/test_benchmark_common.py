@@ -4,6 +4,7 @@ import re
 import subprocess
 
 from benchmarks import common
+from mjx_pih import provenance
 
 
 def test_commit_from_the_environment_wins(monkeypatch):
@@ -25,6 +26,23 @@ def test_commit_from_the_checkout(monkeypatch):
 
 def test_commit_outside_git_is_unknown(monkeypatch, tmp_path):
     monkeypatch.delenv("MJX_PIH_COMMIT", raising=False)
-    monkeypatch.setattr(common.os.path, "abspath", lambda _: str(tmp_path / "b" / "common.py"))
+    monkeypatch.setattr(provenance, "ROOT", str(tmp_path))  # a folder outside any git checkout
     monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path))
     assert common.default_commit() == "unknown"
+
+
+def test_check_at_least_names_the_first_argument_below(capsys):
+    import argparse
+
+    import pytest
+
+    parser = argparse.ArgumentParser(prog="bench")
+    parser.add_argument("--trials", type=int, default=1)
+    parser.add_argument("--budgets", type=int, nargs="+", default=[1000, 2000])
+    common.check_at_least(parser, parser.parse_args([]), 1, "trials", "budgets")  # all fine
+    for argv, said in ((["--trials", "0"], "--trials must be >= 1, got 0"),
+                       (["--budgets", "5", "0"], "--budgets must be >= 1, got [5, 0]")):
+        with pytest.raises(SystemExit) as info:
+            common.check_at_least(parser, parser.parse_args(argv), 1, "trials", "budgets")
+        assert info.value.code == 2
+        assert capsys.readouterr().err.strip().endswith(f"bench: error: {said}")
