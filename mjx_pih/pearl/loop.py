@@ -3,8 +3,8 @@
 ``run`` trains a batch of instances on a leading axis — seeds × variants or seeds ×
 hyperparameter points, one compile (``jax.vmap``) — or one instance without that axis, and
 keeps per instance the best snapshot by an ``Evaluator`` (``single_transition``,
-``paper_selection``, or the caller's). ``train`` is ``run`` with a run dir and the basic
-evaluation: what ``mjx-pih-train`` calls. The benchmarks call ``run`` too.
+``paper_selection``, ``result.LearnerEvaluation``, or the caller's). ``train`` is ``run``
+with a run dir and the basic evaluation. ``mjx-pih-train`` and the benchmarks call ``run``.
 
 Run directory layout::
 
@@ -766,7 +766,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
         if best is not None and best_intact and best_saver.manager.all_steps():
             _restore_best(best, best_saver.manager, rows, ev.select)
     writer = _tensorboard(run_dir) if run_dir is not None else None
-    progress = progress or (lambda p: say(_progress(p)))
+    progress = progress or (lambda p: say(progress_line(p)))
 
     args = (state,) if codes is None and hypers is None else (state, codes, hypers)
     compile_s = 0.0
@@ -1076,7 +1076,7 @@ def _restore(manager, step: int, target) -> TrainingState:
     return state if isinstance(state, TrainingState) else TrainingState(*state)
 
 
-def _progress(p: Progress) -> str:
+def progress_line(p: Progress) -> str:
     """One progress line: bar, time, ETA (from the iterations done in this process), env
     steps/s of this iteration, losses and the latest evaluation (means over instances)."""
     width, row = 20, p.row
