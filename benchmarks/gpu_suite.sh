@@ -4,24 +4,27 @@
 #   benchmarks/gpu_suite.sh STAGE OUT_DIR [MAX_TRAIN_S]
 #
 # Stages:
-#   learner      MP × 3 seeds at the paper preset, alone (its wall clock is a result), with
-#                per-seed exports. MAX_TRAIN_S 330 gave 57 iterations in 456 s on an H200
-#                (48 s compile, 335 s training, the rest evaluation) before the preset's
-#                concurrent collection; with it, 60 iterations train in 306 s on an H100.
+#   learner      MP × 3 seeds at the paper preset (mjx-pih-train), alone (its wall clock is a
+#                result), with per-seed exports of the best snapshots. MAX_TRAIN_S 330 gave 57
+#                iterations in 456 s on an H200 (48 s compile, 335 s training, the rest
+#                evaluation) before the preset's concurrent collection; with it, 60 iterations
+#                train in 306 s on an H100.
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
 #                VARIANT=SAC (SAC from scratch, reward m, on test tasks).
 #                VARIANT=joint: OP, MP and MR (× SEEDS, default 3) in one compiled run.
 #   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP|joint (joint: OP and MP).
-#   camera       the MP agent trained with camera m (× 3 seeds), exported for deployment.
+#   camera       the MP agent trained with camera m (× 3 seeds, mjx-pih-train), exported for
+#                deployment.
 #
 # Each process gets a time limit so the stage ends inside one command. Everything is written
 # straight into OUT_DIR/STAGE[_VARIANT]/ (results JSONs, figures, exports, logs), so a command
 # cut off from outside (a machine taken back, a device budget running out) still returns the
 # JSON of its last evaluation.
 # Every stage runs alone on the GPU, so its timings are clean. Merge the comparison's parts
-# with compare_variants --merge.
+# with compare_variants --merge. The trainings' run dirs (checkpoints hold the replay buffers:
+# large) go under RUNS (default /tmp/mjx_pih_runs), not OUT_DIR; RESUME=1 continues them.
 set -u
 stage=${1:?stage}
 out=${2:?out dir}
@@ -31,6 +34,8 @@ work=$out/$stage${VARIANT:+_$VARIANT}
 mkdir -p "$work"
 export PYTHONUNBUFFERED=1
 budget=$((max_train_s + 200))  # training, then compile and evaluation
+runs=${RUNS:-/tmp/mjx_pih_runs}
+resume=${RESUME:+--resume}
 
 run() {  # run NAME ARGS...: a time-limited python -m, logged
     local name=$1
@@ -41,9 +46,11 @@ run() {  # run NAME ARGS...: a time-limited python -m, logged
 
 case $stage in
 learner)
-    run train_mp benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 --eval-every 20 \
-        --test-tasks 16 --max-train-s "$max_train_s" --export-dir "$work/export_mp" \
-        --out "$work/train_pearl_mp_paper.json"
+    # shellcheck disable=SC2086  # $resume is no argument or one
+    run train_mp train.cli --preset "$preset" --variant MP --seeds 3 --eval-every 20 \
+        --test-tasks 16 --max-train-s "$max_train_s" --checkpoint-every 20 \
+        --run-dir "$runs/learner" $resume --export "$work/export_mp" --export-snapshot best \
+        --out "$work/learner_mp_paper.json"
     ;;
 peer)
     budget=${BRAX_S:-300} run brax_peer benchmarks.brax_sac_peer --preset "$preset" \
@@ -78,9 +85,11 @@ position | orientation)
     ;;
 camera)
     # The MP agent trained with camera m, exported for deployment on the CPU sim robot.
-    run train_mp_camera benchmarks.train_pearl --preset "$preset" --variant MP --seeds 3 \
+    # shellcheck disable=SC2086  # $resume is no argument or one
+    run train_mp_camera train.cli --preset "$preset" --variant MP --seeds 3 \
         --set motion_source=camera --eval-every 20 --max-train-s "$max_train_s" \
-        --export-dir "$work/export_mp_camera" --out "$work/train_pearl_mp_paper_camera.json"
+        --checkpoint-every 20 --run-dir "$runs/camera" $resume --export "$work/export_mp_camera" \
+        --export-snapshot best --out "$work/learner_mp_paper_camera.json"
     ;;
 *)
     echo "unknown stage $stage (learner | peer | position | orientation | camera)" >&2

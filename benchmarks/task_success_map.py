@@ -1,7 +1,9 @@
-"""Where on the hole square a trained agent fails: per-task success of train_pearl runs.
+"""Where on the hole square a trained agent fails: per-task success of learner runs.
 
-Reads ``train_pearl`` result JSONs (their ``train_success_per_task``), rebuilds the training
-holes from each run's ``pearl_config`` (default env config), and per seed gives the success
+Reads learner result JSONs (``mjx-pih-train``'s ``result.json``, or the older
+``train_pearl`` ones: their ``train_success_per_task``), rebuilds the training holes from
+each run's ``pearl_config`` and ``env_config`` (default: the default env config), and per
+seed gives the success
 in 1 mm rings of the hole's ∞-norm distance from the centre, and the holes under
 ``--below``. With ``--plot``, a map of the holes coloured by success, one panel per seed.
 
@@ -23,6 +25,8 @@ from benchmarks.common import command_line, write_result
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.export import pearl_config_from_dict
 
+LEARNER_RESULTS = ("mjx-pih-train", "train_pearl")  # the latter: results from before the CLI
+
 
 def rings(holes_mm: np.ndarray, success: np.ndarray, width_mm: float = 1.0) -> list[dict]:
     """Mean success of the tasks in each ring [k·width, (k+1)·width) of ∞-norm distance."""
@@ -38,10 +42,13 @@ def rings(holes_mm: np.ndarray, success: np.ndarray, width_mm: float = 1.0) -> l
 
 def analyse(result: dict, below: float) -> dict:
     """Per seed: success by ring and the holes with success under ``below``."""
-    if result.get("benchmark") != "train_pearl" or "train_success_per_task" not in result:
-        raise ValueError("not a train_pearl result with per-task success")
+    if result.get("benchmark") not in LEARNER_RESULTS or "train_success_per_task" not in result:
+        raise ValueError(f"not a learner result ({' or '.join(LEARNER_RESULTS)}) with "
+                         "per-task success")
     config = pearl_config_from_dict(result["pearl_config"])
-    holes = np.asarray(config.training_tasks(EnvConfig()))[:, :2] * 1e3
+    env_config = EnvConfig.from_dict(dict(result["env_config"])) if "env_config" in result \
+        else EnvConfig()
+    holes = np.asarray(config.training_tasks(env_config))[:, :2] * 1e3
     success = np.asarray(result["train_success_per_task"], np.float64)
     if success.shape[1] != len(holes):
         raise ValueError(f"{success.shape[1]} per-task rates for {len(holes)} training holes")
@@ -82,7 +89,7 @@ def plot(rows: dict, path: str, offset_mm: float) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("results", nargs="+", help="train_pearl result JSONs")
+    parser.add_argument("results", nargs="+", help="learner result JSONs (mjx-pih-train's result.json)")
     parser.add_argument("--below", type=float, default=0.9,
                         help="list the holes whose success is under this")
     parser.add_argument("--out", default="benchmarks/results/task_success_map.json")

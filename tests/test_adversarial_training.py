@@ -436,7 +436,12 @@ TRAIN_BAD = st.one_of(
     NOT_INT.map(lambda s: ["--iterations", s]),
     st.integers(max_value=0).map(lambda n: ["--checkpoint-every", str(n)]),
     st.integers(max_value=0).map(lambda n: ["--seeds", str(n)]),
-    st.integers(max_value=0).map(lambda n: ["--eval-every", str(n)]),
+    st.integers(max_value=-1).map(lambda n: ["--eval-every", str(n)]),
+    st.sampled_from(["--adapt-steps", "--trials", "--test-tasks", "--paper-trials",
+                     "--paper-trajectories"]).flatmap(
+        lambda flag: st.sampled_from(["0", "-3", "x", "1.5"]).map(lambda v: [flag, v])),
+    st.sampled_from([["--select-by", "best"], ["--export-snapshot", "latest"],
+                     ["--out", "/"], ["--out", "/proc/mjx_pih/result.json"]]),
     st.text(min_size=1, max_size=8).filter(lambda s: s not in ("smoke", "paper")
                                            and not s.startswith("-")).map(
         lambda s: ["--preset", s]),
@@ -484,13 +489,13 @@ def test_train_cli_refuses_bad_run_dirs_before_work(tmp_path, case):
     RunDirError("another config"), FileExistsError("holds a run"),
     OSError(28, "No space left on device")], ids=lambda e: type(e).__name__)
 def test_train_cli_turns_run_errors_into_one_line(tmp_path, monkeypatch, error):
-    """What ``train`` raises for a run that cannot go on reaches the user as one line."""
+    """What ``loop.run`` raises for a run that cannot go on reaches the user as one line."""
     from mjx_pih.pearl import loop
 
     def fail(*args, **kwargs):
         raise error
 
-    monkeypatch.setattr(loop, "train", fail)
+    monkeypatch.setattr(loop, "run", fail)
     _, err = _cli_train(["--run-dir", str(tmp_path / "run"), "--iterations", "1"])
     assert str(error.args[-1]) in err
     CASES["cli: mjx-pih-train run error"] += 1

@@ -302,7 +302,7 @@ def test_adaptation_updates_at_stated_moments(success_radius, mode, updates, fir
 
 
 def test_mean_actions_flag_may_be_traced():
-    """One compile serves sampled and mean actions (``benchmarks.train_pearl``): the traced
+    """One compile serves sampled and mean actions (``mjx_pih.pearl.result``): the traced
     flag gives what the Python flag gives, and the two action choices differ."""
     env = PointGoalEnv(PointConfig(success_radius=1e-9))
     trainer, params = _trained_params(env)

@@ -23,9 +23,12 @@ def test_analyse_rebuilds_the_training_holes_and_lists_the_weak_ones():
     holes = np.asarray(config.training_tasks(EnvConfig()))[:, :2] * 1e3
     success = np.ones((2, 8))
     success[1, 3] = 0.6
-    result = {"benchmark": "train_pearl", "pearl_config": dataclasses.asdict(config),
+    result = {"benchmark": "mjx-pih-train", "pearl_config": dataclasses.asdict(config),
+              "env_config": dataclasses.asdict(EnvConfig()),
               "train_success_per_task": success.tolist()}
     row = analyse(result, below=0.9)
+    older = {k: v for k, v in result.items() if k != "env_config"}  # train_pearl's
+    assert analyse({**older, "benchmark": "train_pearl"}, below=0.9) == row
     assert row["seeds"][0]["below"] == []
     weak = row["seeds"][1]["below"]
     assert len(weak) == 1 and weak[0]["success_rate"] == 0.6
@@ -34,7 +37,7 @@ def test_analyse_rebuilds_the_training_holes_and_lists_the_weak_ones():
 
 
 def test_bad_inputs(tmp_path):
-    with pytest.raises(ValueError, match="not a train_pearl"):
+    with pytest.raises(ValueError, match="not a learner result"):
         analyse({"benchmark": "deploy_sim"}, 0.9)
     config = PearlConfig(num_train_tasks=8, meta_batch=8)
     with pytest.raises(ValueError, match="7 per-task rates for 8"):

@@ -18,9 +18,11 @@ Run directory layout::
     run_dir/corrupt_checkpoints/N/   checkpoints that failed verification on resume, kept
                               for inspection (their step is written anew)
     run_dir/best/N/           a Snapshot (params and step counts, no buffers) of the
-                              iteration N with the highest training-task success so far
-                              (selected on training tasks only; test tasks never choose
-                              it). Late-training falls then cost nothing.
+                              iteration N with the highest score of the evaluator's
+                              ``select`` so far (training-task success, or the paper test's
+                              return: training tasks only; test tasks never choose it).
+                              Late-training falls then cost nothing.
+    run_dir/result.json       ``mjx-pih-train``'s result (``mjx_pih.pearl.result``)
 
 Nothing is written before the run dir has been checked (``check_run_dir``): a resume with
 another config is refused naming the differing fields, and files that are not this run's

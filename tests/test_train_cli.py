@@ -1,0 +1,67 @@
+"""``mjx-pih-train`` end to end on a tiny peg-in-hole run: the run writes its result
+(``<run_dir>/result.json`` and ``--out``) with every field of the learner's record, and
+exports each seed's best snapshot."""
+
+import json
+
+import numpy as np
+import pytest
+
+RECORD_FIELDS = (
+    "benchmark", "device", "platform", "host", "jax", "mujoco", "mujoco_mjx", "commit",
+    "command", "complete", "iterations_done", "variant", "preset", "pearl_config",
+    "env_config", "run_dir", "seeds", "adapt_steps", "trials_per_task", "wall_clock_s",
+    "compile_s", "train_s", "eval_s", "eval_during_training_s", "env_steps_all_seeds",
+    "grad_steps_all_seeds", "env_steps_per_s", "grad_steps_per_s", "train_success_per_seed",
+    "test_success_per_seed", "actions", "train_success_per_seed_mean_actions",
+    "test_success_per_seed_mean_actions", "train_success_per_seed_trajectory",
+    "test_success_per_seed_trajectory", "final_train_paper_return_per_seed",
+    "final_train_paper_success_per_seed", "paper_test", "best_selected_by",
+    "best_iteration_per_seed", "best_selection_score_per_seed", "best_train_success_per_seed",
+    "best_test_success_per_seed", "best_train_success_per_seed_trajectory",
+    "best_test_success_per_seed_trajectory", "best_note", "train_success_per_task",
+    "test_success_per_task", "history", "trace")
+"""What the learner's result JSON of record holds (the fields its index and analyses read)."""
+
+TINY = ["--preset", "smoke", "--seeds", "2", "--iterations", "2", "--eval-every", "1",
+        "--set", "num_train_tasks=2", "envs_per_task=1", "grad_steps=1", "meta_batch=2",
+        "batch_size=16", "context_batch=8", "hidden=16,16", "replay_capacity=500",
+        "--adapt-steps", "5", "--trials", "1", "--test-tasks", "1", "--paper-trials", "1",
+        "--paper-trajectories", "1"]
+
+
+@pytest.mark.slow  # compiles the MJX trainer and its evaluations (minutes on 2 cores)
+def test_a_run_writes_its_result_and_exports_each_seeds_best(tmp_path, capsys):
+    from mjx_pih.deploy.export_format import MANIFEST_FILE, PARAMS_FILE
+    from train.cli import main
+
+    run_dir, out, export = tmp_path / "run", tmp_path / "out" / "r.json", tmp_path / "exp"
+    argv = [*TINY, "--run-dir", str(run_dir), "--out", str(out), "--export", str(export),
+            "--export-snapshot", "best"]
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    for line in ("compiling the training iteration", "evaluating iteration 1: periodic",
+                 "evaluating iteration 2: final", "evaluating the best snapshot", "eval @ 1",
+                 "success within 5 steps, per seed", "done:"):
+        assert line in said, line
+    with open(run_dir / "result.json") as f:
+        result = json.load(f)
+    with open(out) as f:
+        assert json.load(f) == result
+    assert sorted(set(RECORD_FIELDS) - set(result)) == []
+    assert result["benchmark"] == "mjx-pih-train" and result["complete"] is True
+    assert result["command"] == "mjx-pih-train " + " ".join(argv)
+    assert result["iterations_done"] == 2 and result["seeds"] == 2
+    assert [h["iteration"] for h in result["history"]] == [1]
+    assert len(result["trace"]["critic_loss"]) == 2
+    assert np.shape(result["train_success_per_task"]) == (2, 2)
+    assert np.shape(result["test_success_per_task"]) == (2, 1)
+    assert result["wall_clock_s"] > result["compile_s"] > 0
+    for i in range(2):
+        seed = export / f"seed{i}"
+        assert (seed / PARAMS_FILE).is_file()
+        with open(seed / MANIFEST_FILE) as f:
+            manifest = json.load(f)
+        assert manifest["checkpoint"] == "best" and manifest["instance"] == i
+        assert manifest["iteration"] == result["best_iteration_per_seed"][i]
+        assert manifest["test_success"] == result["best_test_success_per_seed"][i]
