@@ -201,9 +201,12 @@ class LearnerEvaluation:
         """The final evaluation of params ``batch`` after iteration ``done`` (per task where
         the result keeps it)."""
         k = self._keys(FINAL_KEY)
+        self.say("  single-transition, actions sampled and the policy's mean ...")
         train, test = self.success(batch, k)
         train_mean, test_mean = self.success(batch, k, True)
+        self.say("  trajectory-based ...")
         train_traj, test_traj = (x.mean(1) for x in self.trajectory(batch, k))
+        self.say("  the paper's test on the training tasks ...")
         paper_return, paper_success = self.paper(batch, done)
         return dict(zip(FINAL, (train, test, train_mean, test_mean, train_traj, test_traj,
                                 np.asarray(paper_return), np.asarray(paper_success))))
