@@ -65,3 +65,16 @@ def test_a_run_writes_its_result_and_exports_each_seeds_best(tmp_path, capsys):
         assert manifest["checkpoint"] == "best" and manifest["instance"] == i
         assert manifest["iteration"] == result["best_iteration_per_seed"][i]
         assert manifest["test_success"] == result["best_test_success_per_seed"][i]
+
+
+def test_the_evaluation_defaults_to_the_presets_and_flags_override_it():
+    from mjx_pih.pearl.result import EVAL_PRESETS, EvalSpec
+    from train.cli import parse_args
+
+    assert parse_args(["--preset", "paper"])[0].spec == EvalSpec() == EVAL_PRESETS["paper"]
+    smoke = parse_args(["--preset", "smoke"])[0].spec
+    assert smoke == EVAL_PRESETS["smoke"] and smoke.trials < EvalSpec().trials
+    record = ["--trials", "20", "--paper-trials", "10", "--paper-trajectories", "10"]
+    assert parse_args(["--preset", "smoke", *record])[0].spec == EvalSpec()
+    spec = parse_args(["--eval-every", "3", "--select-by", "single", "--adapt-steps", "50"])[0].spec
+    assert (spec.eval_every, spec.select_by, spec.adapt_steps) == (3, "single", 50)

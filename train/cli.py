@@ -23,7 +23,8 @@ type, nested fields through a dot).
 The run evaluates itself (``mjx_pih.pearl.result``): every ``--eval-every`` iterations and
 after the last, success within ``--adapt-steps`` single-transition steps (``--trials`` per
 task) on the training and ``--test-tasks`` test tasks, and the paper's test on the training
-tasks, which chooses each seed's best snapshot (``--select-by``). It writes
+tasks, which chooses each seed's best snapshot (``--select-by``). The trials default to the
+preset's (``result.EVAL_PRESETS``: the record's 20 per task at ``paper``, 2 at ``smoke``). It writes
 ``<run_dir>/result.json`` (and ``--out``): per-seed success (final and best snapshot, both
 adaptation modes, sampled and mean actions), wall clock, compile, training and evaluation
 seconds, env steps/s, updates/s, device, versions, commit and command; a partial one after
@@ -68,7 +69,9 @@ def parse_args(argv=None):
                              "only after the last)")
     parser.add_argument("--adapt-steps", type=count, default=100,
                         help="single-transition steps within which a trial must succeed")
-    parser.add_argument("--trials", type=count, default=20, help="trials per task")
+    parser.add_argument("--trials", type=count, default=None,
+                        help="trials per task (default: the preset's, 20 for paper, 2 for "
+                             "smoke)")
     parser.add_argument("--test-tasks", type=count, default=8,
                         help="held-out tasks of the training distribution evaluated")
     parser.add_argument("--select-by", default="paper", choices=["paper", "single"],
@@ -76,8 +79,11 @@ def parse_args(argv=None):
                              "the paper's test (average return of trajectory-based adaptation, "
                              "--paper-trials x --paper-trajectories) or single-transition "
                              "success within --adapt-steps")
-    parser.add_argument("--paper-trials", type=count, default=10)
-    parser.add_argument("--paper-trajectories", type=count, default=10)
+    parser.add_argument("--paper-trials", type=count, default=None,
+                        help="the paper test's trials per task (default: the preset's, 10 "
+                             "for paper, 2 for smoke)")
+    parser.add_argument("--paper-trajectories", type=count, default=None,
+                        help="and trajectories per trial (10 for paper, 2 for smoke)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="PearlConfig fields over the preset, e.g. kl_weight=0.01 "
                              "grad_steps=50 context_sampling=mixed")
@@ -102,7 +108,7 @@ def parse_args(argv=None):
     from mjx_pih.cli_args import output_file_problem
     from mjx_pih.env_config import EnvConfig
     from mjx_pih.pearl.config import preset
-    from mjx_pih.pearl.result import EvalSpec
+    from mjx_pih.pearl.result import eval_preset
 
     fields = {"variant": args.variant, "seed": args.seed,
               "latent_size": 5 if args.env_variant == "orientation" else 2}
@@ -141,10 +147,10 @@ def parse_args(argv=None):
         parser.error("--checkpoint-every must be >= 1")
     if args.run_dir is not None and not args.run_dir.strip():
         parser.error("--run-dir must not be empty")
-    args.spec = EvalSpec(adapt_steps=args.adapt_steps, trials=args.trials,
-                         eval_every=args.eval_every, select_by=args.select_by,
-                         paper_trials=args.paper_trials,
-                         paper_trajectories=args.paper_trajectories)
+    given = {k: getattr(args, k) for k in ("trials", "paper_trials", "paper_trajectories")
+             if getattr(args, k) is not None}
+    args.spec = eval_preset(args.preset, adapt_steps=args.adapt_steps,
+                            eval_every=args.eval_every, select_by=args.select_by, **given)
     batch = f"x{args.seeds}" if args.seeds > 1 else ""
     args.run_dir = args.run_dir or f"runs/{args.variant}_{args.preset}_s{args.seed}{batch}"
     return args, config

@@ -77,6 +77,21 @@ class EvalSpec:
             raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
 
 
+EVAL_PRESETS = {
+    # The record's: 20 trials per task, the paper test at its 10 × 10.
+    "paper": EvalSpec(),
+    # A CPU's: the env steps of 20 trials per task took 22 of a smoke run's 27 minutes on 2
+    # busy cores; 2 trials, as the per-iteration evaluation had before.
+    "smoke": EvalSpec(trials=2, paper_trials=2, paper_trajectories=2),
+}
+"""The evaluation each ``PearlConfig`` preset runs by default (``eval_preset``)."""
+
+
+def eval_preset(name: str, **overrides) -> EvalSpec:
+    """The evaluation of preset ``name`` with field overrides (unknown names: the record's)."""
+    return dataclasses.replace(EVAL_PRESETS.get(name, EvalSpec()), **overrides)
+
+
 class Final(NamedTuple):
     """What ``LearnerEvaluation.final`` returns."""
 
