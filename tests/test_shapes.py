@@ -277,3 +277,32 @@ def test_torque_points_to_where_the_peg_rests(robots, name):
         _press(robot, task)
         torque = -robot.data.sensordata[axis]  # noise-free: the sign, not the sensor model
         assert towards * sign * torque > 0.005, (name, task, torque)
+
+
+def _rest_torques(robot, points_mm):
+    """|τ| (largest component, N·m, noise-free) after pressing 2 mm down from 0.3 mm above
+    each (x, y) point over a centred hole."""
+    torques = []
+    for x, y in points_mm:
+        robot.reset(np.zeros(3))
+        robot.place_tip([x * MM, y * MM, 0.3 * MM])
+        robot.move(DOWN)
+        torques.append(np.abs(robot.data.sensordata[3:6]).max())
+    return np.asarray(torques)
+
+
+def test_gear_peg_resting_on_the_hole_edges_reads_a_quiet_torque(robots, monkeypatch):
+    """A gear peg pressed onto the plate over the gear hole's edges (one quadrant, 0.5 mm
+    grid) reads the torque of its resting contacts, below 0.5 N·m; at the config's 2 ms step
+    (no ``TIMESTEP_DIVISOR``) it fell ~0.2 mm into the plate before its contacts formed, and
+    slivers at opposite edges locked the peg in a couple of several N·m."""
+    grid = np.linspace(0.0, 7.0, 15)
+    points = [(x, y) for x in grid for y in grid]
+    robot = robots["GPGH"]
+    assert robot.phase_steps * robot.model.opt.timestep == pytest.approx(
+        ENV.substeps_per_phase * ENV.timestep)  # a move lasts as long as on CPSH
+    quiet = _rest_torques(robot, points)
+    assert quiet.max() < 0.5, quiet.max()
+    monkeypatch.setattr(shapes, "TIMESTEP_DIVISOR", 1)
+    coarse = _rest_torques(SimRobot(ENV, seed=0, render=False, shape="GPGH"), points)
+    assert coarse.max() > 5.0, coarse.max()

@@ -55,6 +55,19 @@ pressed onto the plate was thrown off it (GPGH 6, GPCS 3 of 70 presses at offset
 3 mm in ten directions); at 30 (15) none was (the cost of a move: ``benchmarks.peg_shapes``)."""
 LS_ITERATIONS = 15
 """Line-search iterations per solver iteration of the GPGH and GPCS scenes."""
+TIMESTEP_DIVISOR = 4
+"""The GPGH and GPCS scenes step physics at the config's timestep over this (the robot takes
+as many more steps per move phase, ``SimRobot``), so a move lasts as long as on CPSH.
+
+Why: a peg landing on the plate falls through it for a step before its contact forms (the
+chatter of ``mjx_pih.env_config``), ~0.2 mm at 2 ms. A gear peg resting off its hole has
+teeth and core over the hole's edges: where a geom overlaps a piece by a sliver narrower
+than that sink, the piece pushes it out sideways, and edges on opposite sides of the peg
+push the rigid peg (no tilt or yaw joint) in opposite directions, a couple its joints hold.
+At 2 ms, pressing the GPGH peg 2 mm down from 0.3 mm above 841 points of a 14 mm square
+read |τ| above 0.5 N·m at 40 of them, up to 14 N·m (kN contact forces; the contacts' real
+torque is below 0.1 N·m); at 0.5 ms at none, at most 0.15 N·m (GPCS: 0.09 and 0.03 N·m).
+The collection's F/T percentiles: ``benchmarks.distill_shapes`` (README)."""
 _PLATE_GEOMS = ("wall_xp", "wall_xn", "wall_yp", "wall_yn")
 _PEG_RGBA = (0.8, 0.5, 0.2, 1.0)
 
@@ -389,6 +402,7 @@ def scene_spec(config: EnvConfig, shape: str | Shape = "CPSH") -> mujoco.MjSpec:
     spec.modelname = shape.name.lower()
     spec.option.iterations = max(config.solver_iterations, SOLVER_ITERATIONS)
     spec.option.ls_iterations = max(config.ls_iterations, LS_ITERATIONS)
+    spec.option.timestep = config.timestep / TIMESTEP_DIVISOR
     peg_mass = spec.geom("peg").mass
     for name in (*_PLATE_GEOMS, "peg"):
         spec.delete(spec.geom(name))

@@ -50,6 +50,10 @@ class SimRobot:
         self.shape = shapes.shape_named(shape)
         self.model = shapes.scene_model(self.config, self.shape)
         self.data = mujoco.MjData(self.model)
+        # physics steps per move phase: the config's substeps at its timestep, so a phase
+        # lasts as long on a scene with a finer step (``shapes.TIMESTEP_DIVISOR``)
+        self.phase_steps = max(1, round(self.config.substeps_per_phase * self.config.timestep
+                                        / self.model.opt.timestep))
         self.rng = np.random.default_rng(seed)
         self.camera_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
         cam = self.config.camera
@@ -125,7 +129,7 @@ class SimRobot:
 
     def _servo(self, target) -> None:
         self.data.ctrl[:] = target
-        for _ in range(self.config.substeps_per_phase):
+        for _ in range(self.phase_steps):
             mujoco.mj_step(self.model, self.data)
 
     def read_wrench(self) -> np.ndarray:
