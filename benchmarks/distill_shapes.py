@@ -114,20 +114,22 @@ def run(args) -> dict[str, dict]:
                       extra=extra)
         return path
 
-    floor = write(with_force_encoder(params, init_student(
+    floor = None if args.skip_baselines else write(with_force_encoder(params, init_student(
         jax.random.fold_in(key, 1), trainer.networks.encoder, env.observation_size,
         env.action_size)), "floor", {**source, "distill_samples": 0})
-    t0 = time.perf_counter()
-    cpsh_agent, cpsh_data, cpsh_metrics = distill(
-        trainer, params, jnp.asarray(distill_tasks, jnp.float32), jax.random.fold_in(key, 2),
-        config)
-    cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
-    cpsh_row = {"seconds": time.perf_counter() - t0,
-                "collection_prior_success": float(cpsh_data.prior_success),
-                "collection_posterior_success": float(cpsh_data.posterior_success),
-                **training_summary(cpsh_metrics)}
-    print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
-          f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
+    cpsh, cpsh_row = None, None
+    if not args.skip_baselines:
+        t0 = time.perf_counter()
+        cpsh_agent, cpsh_data, cpsh_metrics = distill(
+            trainer, params, jnp.asarray(distill_tasks, jnp.float32),
+            jax.random.fold_in(key, 2), config)
+        cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
+        cpsh_row = {"seconds": time.perf_counter() - t0,
+                    "collection_prior_success": float(cpsh_data.prior_success),
+                    "collection_posterior_success": float(cpsh_data.posterior_success),
+                    **training_summary(cpsh_metrics)}
+        print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
+              f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
     teacher = PearlPolicy.load(args.export)
     results = {}
     for i, shape in enumerate(args.shapes):
@@ -155,12 +157,13 @@ def run(args) -> dict[str, dict]:
               f"{row['first_loss']:.2f} → {row['final_loss']:.2f}", flush=True)
         success = {}
         for which in ("train", "test"):
-            success[which] = {
-                "mp_force_own": deploy(own, shape, which, args),
-                "mp_force_cpsh_transfer": deploy(cpsh, shape, which, args),
-                "floor_undistilled": deploy(floor, shape, which, args),
-                "teacher_privileged_m": deploy(args.export, shape, which, args, privileged=True),
-            }
+            success[which] = {"mp_force_own": deploy(own, shape, which, args)}
+            if not args.skip_baselines:
+                success[which].update({
+                    "mp_force_cpsh_transfer": deploy(cpsh, shape, which, args),
+                    "floor_undistilled": deploy(floor, shape, which, args),
+                    "teacher_privileged_m": deploy(args.export, shape, which, args,
+                                                   privileged=True)})
             print(f"{shape} {which}: " + ", ".join(
                 f"{k} {v['success_rate']:.0%}" for k, v in success[which].items()), flush=True)
         results[shape] = {
@@ -191,6 +194,9 @@ def main(argv=None) -> int:
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--skip-baselines", action="store_true",
+                        help="only the own encoder: no floor, CPSH-transfer or teacher rows "
+                             "(a sweep over the distillation's settings)")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--export-dir", default="runs/distill_shapes",
                         help="where the force exports go (per shape, floor, CPSH)")

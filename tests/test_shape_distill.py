@@ -37,8 +37,9 @@ def gpgh_data(teacher, env_config):
 
 
 def test_robot_collection_shapes_contact_f_and_m_from_the_shapes_hole(gpgh_data, env_config):
-    """Buffers (tasks, n, ...) of the stated fields; f carries the press onto the gear plate
-    and is small in free air; m is motion_to_hole_axes on the shape's true hole."""
+    """Buffers (tasks, n, ...) of the stated fields; f carries the press onto the gear plate,
+    is small in free air and its torque is the contacts'; m is motion_to_hole_axes on the
+    shape's true hole."""
     n = SAMPLES // len(TASKS)
     assert set(gpgh_data.actual) == set(ACTUAL_FIELDS)
     assert set(gpgh_data.alternative) == set(ALTERNATIVE_FIELDS)
@@ -56,6 +57,9 @@ def test_robot_collection_shapes_contact_f_and_m_from_the_shapes_hole(gpgh_data,
     assert free.any() and contact.any()
     assert np.median(f_z[free]) < 0.5  # bias and noise only (std 0.1, 0.05 N)
     assert np.median(f_z[contact]) > 1.0  # the servo pressing the peg onto the plate
+    # torque of the contacts' scale (a 4 N press at the gear's 6 mm radius: 0.024 N·m), no
+    # locked couples (shapes.TIMESTEP_DIVISOR: at 2 ms, 1 % of such moves read > 0.5 N·m)
+    assert np.abs(gpgh_data.alternative["force_torque"][..., 3:]).max() < 0.2
     depth = env_config.hole_depth_mm * MM
     for i, task in enumerate(TASKS):
         hole = np.array([task[0], task[1], -depth])
