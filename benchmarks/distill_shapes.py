@@ -47,7 +47,7 @@ import numpy as np
 from benchmarks.common import default_commit, run_header, write_result
 from benchmarks.distill_force import spread
 from mjx_pih.deploy import cli
-from mjx_pih.deploy.collect import collect_on_robot
+from mjx_pih.deploy.collect import collect_adaptive, collect_on_robot, merge
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.shapes import SHAPES
 from mjx_pih.deploy.sim_robot import SimRobot
@@ -102,7 +102,8 @@ def run(args) -> dict[str, dict]:
     config = DistillConfig(samples=args.samples, num_tasks=args.tasks,
                            meta_batch=min(args.tasks, args.meta_batch),
                            context_batch=args.context_batch, steps=args.steps,
-                           learning_rate=args.lr)
+                           learning_rate=args.lr, prior_episodes=args.prior_episodes,
+                           posterior_episodes=args.posterior_episodes)
     config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
     key = jax.random.PRNGKey(args.seed)
     source = {"source_export": os.path.abspath(args.export), "distill_samples": args.samples,
@@ -142,13 +143,29 @@ def run(args) -> dict[str, dict]:
         actual, alternative = robot_buffers(data.actual, data.alternative)
         agent, metrics = train_from_buffers(trainer, params, actual, alternative,
                                             jax.random.fold_in(key, 10 + i), config)
-        own = write(agent, shape, {**source, "distill_data": f"SimRobot, {shape}",
-                                   "distill_motion": MOTION_NOTE})
+        extra = {**source, "distill_samples": args.samples + args.dagger_samples,
+                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTE}
+        dagger = None
+        if args.dagger_samples:  # the first encoder acts; its moves join the data
+            t1 = time.perf_counter()
+            student = PearlPolicy.load(write(agent, f"{shape}_round1", extra))
+            extra_data = collect_adaptive(student, robot, distill_tasks, args.dagger_samples,
+                                          args.adapt_steps, seed=args.seed + 100 + i)
+            data = merge(data, extra_data)
+            actual, alternative = robot_buffers(data.actual, data.alternative)
+            agent, metrics = train_from_buffers(trainer, params, actual, alternative,
+                                                jax.random.fold_in(key, 20 + i), config)
+            dagger = {"samples": args.dagger_samples, "seconds": time.perf_counter() - t1,
+                      "round1_trial_success": extra_data.prior_success,
+                      "safety_stops": extra_data.safety_stops}
+            print(f"{shape}: round 1 encoder inserted {extra_data.prior_success:.0%} of its "
+                  f"collection trials", flush=True)
+        own = write(agent, shape, extra)
         ft = np.abs(data.alternative["force_torque"]).reshape(-1, 6)
         row = {"collection_s": collect_s, "distill_s": time.perf_counter() - t0 - collect_s,
                "collection_prior_success": data.prior_success,
                "collection_posterior_success": data.posterior_success,
-               "collection_safety_stops": data.safety_stops,
+               "collection_safety_stops": data.safety_stops, "dagger": dagger,
                "abs_force_torque_percentiles": {
                    str(q): np.percentile(ft, q, axis=0).tolist() for q in (50, 90, 99, 99.9)},
                **training_summary(metrics)}
@@ -171,6 +188,7 @@ def run(args) -> dict[str, dict]:
             "export": args.export, "variant": pearl.variant, "motion_source": "privileged",
             "motion_note": MOTION_NOTE,
             "distill_config": dataclasses.asdict(config),
+            "distill_samples_total": args.samples + args.dagger_samples,
             "distill_tasks": distill_tasks.tolist(),
             "episodes": args.episodes, "adapt_steps": args.adapt_steps, "mode": args.mode,
             "distillation": row, "cpsh_mjx_distillation": cpsh_row, "success": success,
@@ -186,6 +204,13 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=4000, help="distillation moves per shape")
     parser.add_argument("--tasks", type=int, default=10, help="training holes collected on")
     parser.add_argument("--steps", type=int, default=3000, help="distillation gradient steps")
+    parser.add_argument("--prior-episodes", type=int, default=1,
+                        help="episodes per collection run on z ~ prior")
+    parser.add_argument("--posterior-episodes", type=int, default=1,
+                        help="episodes per collection run on z ~ the teacher's posterior (0: none)")
+    parser.add_argument("--dagger-samples", type=int, default=0,
+                        help="moves of a second round: the first encoder deploys on the same "
+                             "holes, its moves join the data and a fresh encoder is trained")
     parser.add_argument("--meta-batch", type=int, default=10, help="tasks per gradient step")
     parser.add_argument("--context-batch", type=int, default=100,
                         help="transitions per posterior")
@@ -206,9 +231,12 @@ def main(argv=None) -> int:
     if not os.path.isdir(args.export):
         parser.error(f"no export directory {args.export}")
     for name in ("samples", "tasks", "steps", "meta_batch", "context_batch", "episodes",
-                 "adapt_steps"):
+                 "adapt_steps", "prior_episodes"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    for name in ("posterior_episodes", "dagger_samples"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must be >= 0")
     if not args.lr > 0:
         parser.error("--lr must be > 0")
     header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)

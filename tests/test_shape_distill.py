@@ -8,7 +8,13 @@ import pytest
 
 from mjx_pih import geometry
 from mjx_pih.deploy import cli
-from mjx_pih.deploy.collect import ACTUAL_FIELDS, ALTERNATIVE_FIELDS, collect_on_robot
+from mjx_pih.deploy.collect import (
+    ACTUAL_FIELDS,
+    ALTERNATIVE_FIELDS,
+    collect_adaptive,
+    collect_on_robot,
+    merge,
+)
 from mjx_pih.deploy.export_format import env_config_from
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.sim_robot import SimRobot
@@ -80,6 +86,40 @@ def test_collection_refuses_a_robot_without_ft_and_a_partial_run(teacher, env_co
                          SAMPLES)
     with pytest.raises(ValueError, match="multiple of"):
         collect_on_robot(teacher, SimRobot(env_config, render=False, shape="GPCS"), TASKS, 150)
+
+
+def _check_motion(data, env_config):
+    depth = env_config.hole_depth_mm * MM
+    for i, task in enumerate(TASKS):
+        hole = np.array([task[0], task[1], -depth])
+        expected = [geometry.motion_to_hole_axes(o, o2, hole).sum() for o, o2 in
+                    zip(data.actual["obs"][i], data.actual["next_obs"][i], strict=True)]
+        np.testing.assert_allclose(data.actual["motion"][i], expected, atol=1e-9)
+
+
+def test_adaptive_collection_stores_deployment_trials_and_merges(teacher, env_config,
+                                                                  gpgh_data):
+    """An m actor adapting online on each hole: its share of moves per task, every move with
+    the privileged m of the true hole and f; a trial ends on insertion (done) or at its step
+    limit, so a done move is followed by a start-pose move. ``merge`` joins the n axes."""
+    robot = SimRobot(env_config, seed=1, render=False, shape="GPGH")
+    data = collect_adaptive(teacher, robot, TASKS, 2 * 30, trial_steps=30, seed=0)
+    assert data.alternative["force_torque"].shape == (len(TASKS), 30, 6)
+    _check_motion(data, env_config)
+    start_z = env_config.start_height_mm * MM
+    done = data.actual["done"].astype(bool)
+    assert np.all(data.actual["obs"][:, 0, 2] == pytest.approx(start_z))
+    after_done = data.actual["obs"][:, 1:][done[:, :-1]]
+    np.testing.assert_allclose(after_done[:, 2], start_z, atol=1e-6)
+    assert 0.0 <= data.prior_success <= 1.0
+    joined = merge(gpgh_data, data)
+    assert joined.actual["obs"].shape[:2] == (len(TASKS), SAMPLES // len(TASKS) + 30)
+    np.testing.assert_array_equal(joined.alternative["force_torque"][:, -30:],
+                                  data.alternative["force_torque"])
+    with pytest.raises(ValueError, match="multiple of the 2 tasks"):
+        collect_adaptive(teacher, robot, TASKS, 31)
+    with pytest.raises(ValueError, match="different task counts"):
+        merge(gpgh_data, data._replace(actual={k: v[:1] for k, v in data.actual.items()}))
 
 
 @pytest.fixture(scope="module")

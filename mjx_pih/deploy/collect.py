@@ -14,6 +14,11 @@ axes, as the env's ``motion_to_hole``), so collection needs a simulated robot. W
 m: the image detector knows the square hole only, so on the gear hole and the shaft there is
 no camera m to take; the paper collected with camera m on the real robot.
 
+``collect_adaptive`` stores the same two contexts from deployment-like trials instead: an
+actor adapts online (``runner.Adapter``, single-transition) from its own context — the F/T
+student fed f (a DAgger round: the states the student reaches, labelled by the teacher's m)
+or an m agent fed the privileged m. ``merge`` joins collections per task.
+
 NumPy only (no jax): the buffers come back as arrays (tasks, n, ...) for
 ``mjx_pih.pearl.distill.robot_buffers``.
 """
@@ -25,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mjx_pih.deploy.robot import SafeRobot, SafetyStop
-from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.runner import Adapter, PearlPolicy
 from mjx_pih.deploy.session import return_to_start, setup_from_manifest
 
 ACTUAL_FIELDS = ("obs", "action", "reward", "motion", "next_obs", "done")  # context.Transition
@@ -136,11 +141,7 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
     if manifest["sensor"] == "force" or manifest["variant"] == "OP":
         raise ValueError(f"the teacher must be an m agent (variant MP or MR, sensor 'camera'), "
                          f"got variant {manifest['variant']!r}, sensor {manifest['sensor']!r}")
-    if "force" not in getattr(robot, "sensors", ()):
-        raise ValueError(f"robot {type(robot).__name__} has no wrist F/T sensor: no f to collect")
-    if not hasattr(robot, "privileged_motion_terms"):
-        raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: the "
-                         "actual context needs m from the true hole (a simulated robot)")
+    _check_robot(robot)
     tasks = np.asarray(tasks, np.float64)
     if tasks.ndim != 2 or tasks.shape[1] != 3 or not np.all(np.isfinite(tasks)):
         raise ValueError(f"tasks must be finite (num_tasks, 3), got shape {tasks.shape}")
@@ -186,3 +187,119 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
         {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
         prior_hits / total, posterior_hits / total if posterior_episodes else 0.0, stops)
 
+
+
+def _check_robot(robot) -> None:
+    if "force" not in getattr(robot, "sensors", ()):
+        raise ValueError(f"robot {type(robot).__name__} has no wrist F/T sensor: no f to collect")
+    if not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: the "
+                         "actual context needs m from the true hole (a simulated robot)")
+
+
+def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps: int = 150,
+                     seed: int = 0, force_limit: float = 30.0,
+                     max_stops: int = 20) -> RobotCollection:
+    """The actual and the alternative context of ``samples`` moves of deployment-like trials.
+
+    Per task, trials one after another until the task's share of moves is spent: each trial
+    starts a fresh ``runner.Adapter`` (single-transition, z and actions sampled) on the
+    start pose and runs up to ``trial_steps`` moves in episodes of the export's length
+    (back to the start between them) or until it inserts, as ``mjx-pih-deploy`` does. The
+    actor adapts from its own context: f for a force export, the privileged m otherwise.
+
+    Args:
+      actor: the acting export (a force export: the student; an m export: the teacher).
+      robot: a simulated robot with the wrist F/T and ``privileged_motion_terms``.
+      tasks: (num_tasks, 3) hole offsets (metres, radians).
+      samples: moves over all tasks, a multiple of ``len(tasks)``.
+      trial_steps: the trials' step limit (deployment's ``--steps``).
+      seed: z, action noise and the F/T noise of the actor's draws.
+      force_limit: the safety layer's |F| limit, N.
+      max_stops: safety stops tolerated per task before the collection gives up.
+    Returns:
+      ``RobotCollection``; ``prior_success`` is the fraction of trials that inserted
+      (``posterior_success`` 0).
+    Raises:
+      ValueError for a reward-context actor, a robot without F/T or privileged m, or bad
+      sizes; ``SafetyStop`` past ``max_stops`` on one task."""
+    manifest = actor.manifest
+    if manifest["variant"] == "OP" and manifest["sensor"] != "force":
+        raise ValueError("variant OP puts r in its context: no r on a robot")
+    _check_robot(robot)
+    tasks = np.asarray(tasks, np.float64)
+    if tasks.ndim != 2 or tasks.shape[1] != 3 or not np.all(np.isfinite(tasks)):
+        raise ValueError(f"tasks must be finite (num_tasks, 3), got shape {tasks.shape}")
+    for name, value in (("samples", samples), ("trial_steps", trial_steps)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if samples % len(tasks):
+        raise ValueError(f"samples={samples} must be a multiple of the {len(tasks)} tasks")
+    per_task = samples // len(tasks)
+    setup = setup_from_manifest(manifest, robot.geometry)
+    safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
+                     manifest["workspace_high"], force_limit)
+    force = actor.sensor == "force"
+    rng = np.random.default_rng(seed)
+    actual, alternative = [], []
+    trials = hits = stops = 0
+    for task in tasks:
+        rows, task_stops = [], 0
+        while len(rows) < per_task:
+            adapter = Adapter(actor, "single", seed=int(rng.integers(2**31)))
+            robot.reset(task)
+            trials += 1
+            in_episode = 0
+            for step in range(trial_steps):
+                if len(rows) >= per_task:
+                    break
+                pose = safe.pose()
+                action = adapter.act(pose)
+                try:
+                    safe.command(action)
+                except SafetyStop:
+                    task_stops += 1
+                    if task_stops > max_stops:
+                        raise
+                    break  # the halted move is not stored; a new trial starts
+                nxt = safe.pose()
+                m = float(np.sum(robot.privileged_motion_terms(pose, nxt)))
+                done = bool(nxt[2] <= -setup.success_depth)
+                wrench = safe.wrench.copy()
+                rows.append((pose, action, _reward(nxt, task, -setup.hole_height), m, nxt,
+                             float(done), wrench))
+                in_episode += 1
+                ended = done or in_episode >= setup.episode_length
+                adapter.observe(pose, action, nxt, wrench if force else m, ended)
+                if done:
+                    hits += 1
+                    break
+                if in_episode >= setup.episode_length and step + 1 < trial_steps:
+                    return_to_start(safe, setup.start)
+                    in_episode = 0
+        stops += task_stops
+        a, f = _stack(rows)
+        actual.append(a)
+        alternative.append(f)
+    return RobotCollection(
+        {k: np.stack([a[k] for a in actual]) for k in ACTUAL_FIELDS},
+        {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
+        hits / trials, 0.0, stops)
+
+
+def merge(*collections: RobotCollection) -> RobotCollection:
+    """The collections' moves joined per task (their n axes concatenated); the success
+    fractions and stops of the first, the stops summed.
+
+    Raises:
+      ValueError when the collections hold different task counts."""
+    counts = {c.actual["obs"].shape[0] for c in collections}
+    if len(counts) != 1:
+        raise ValueError(f"collections hold different task counts {sorted(counts)}")
+    def join(side):
+        return {k: np.concatenate([getattr(c, side)[k] for c in collections], axis=1)
+                for k in getattr(collections[0], side)}
+
+    first = collections[0]
+    return RobotCollection(join("actual"), join("alternative"), first.prior_success,
+                           first.posterior_success, sum(c.safety_stops for c in collections))
