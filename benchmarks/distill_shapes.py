@@ -102,7 +102,8 @@ def run(args) -> dict[str, dict]:
     config = DistillConfig(samples=args.samples, num_tasks=args.tasks,
                            meta_batch=min(args.tasks, args.meta_batch),
                            context_batch=args.context_batch, steps=args.steps,
-                           learning_rate=args.lr, prior_episodes=args.prior_episodes,
+                           learning_rate=args.lr, lr_schedule=args.lr_schedule,
+                           prior_episodes=args.prior_episodes,
                            posterior_episodes=args.posterior_episodes)
     config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
     key = jax.random.PRNGKey(args.seed)
@@ -215,6 +216,7 @@ def main(argv=None) -> int:
     parser.add_argument("--context-batch", type=int, default=100,
                         help="transitions per posterior")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant")
     parser.add_argument("--episodes", type=int, default=30, help="deployments per set")
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")

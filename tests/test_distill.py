@@ -111,16 +111,18 @@ def student_of(c):
     return force_features(c, 1.0, 1.0)
 
 
-def test_distilled_encoder_reproduces_the_teachers_posterior_on_a_synthetic_task():
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_distilled_encoder_reproduces_the_teachers_posterior_on_a_synthetic_task(schedule):
     """With f a linear function of m, the student's per-task posteriors (from f) come to match
-    the teacher's (from m) on held-out transitions, for tasks the teacher tells apart."""
+    the teacher's (from m) on held-out transitions, for tasks the teacher tells apart (at a
+    constant learning rate and one decayed to 0)."""
     encoder = ContextEncoder(latent_size=2, hidden=(32, 32))
     means = [-2.0, -0.7, 0.7, 2.0]
     teacher = encoder.init(jax.random.PRNGKey(10), jnp.zeros((1, 2 * OBS + ACT + 1)))
     student = init_student(jax.random.PRNGKey(11), encoder, OBS, ACT)
     actual, alternative = synthetic(jax.random.PRNGKey(12), means, 256)
     config = DistillConfig(num_tasks=4, meta_batch=4, context_batch=32, steps=400,
-                           learning_rate=3e-3)
+                           learning_rate=3e-3, lr_schedule=schedule)
     train = make_train_student(encoder, config, teacher_of, student_of)
     trained, metrics = train(jax.random.PRNGKey(13), teacher, student, buffers.filled(actual),
                              buffers.filled(alternative))
@@ -201,6 +203,7 @@ def test_force_scale_brings_the_servo_push_to_one():
     ({"samples": 0}, "samples"), ({"posterior_episodes": -1}, "posterior_episodes"),
     ({"meta_batch": 11}, "meta_batch"), ({"learning_rate": 0.0}, "learning_rate"),
     ({"motion_source": "lidar"}, "motion_source"), ({"steps": 1.5}, "steps"),
+    ({"lr_schedule": "step"}, "lr_schedule"),
 ])
 def test_config_rejects_bad_fields(fields, match):
     with pytest.raises(ValueError, match=match):

@@ -55,6 +55,9 @@ from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transiti
 PAPER_SAMPLES = 16_000  # real-robot samples per configuration in the paper (§V-C)
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
 @dataclasses.dataclass(frozen=True)
 class DistillConfig:
     """Collection and training of the F/T encoder."""
@@ -75,6 +78,9 @@ class DistillConfig:
     """Gradient steps."""
     learning_rate: float = 3e-4
     """Adam learning rate."""
+    lr_schedule: str = "constant"
+    """'constant' or 'cosine' (from ``learning_rate`` to 0 over ``steps``: the encoder kept is
+    the end of a settled descent, not a draw from Adam's jitter at full rate)."""
     max_grad_norm: float = 10.0
     """Clip the gradient to this global norm before Adam; 0: no clipping."""
     motion_source: str = "privileged"
@@ -95,6 +101,9 @@ class DistillConfig:
                              f"num_tasks={self.num_tasks}")
         if not self.learning_rate > 0:
             raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"DistillConfig.lr_schedule must be one of {LR_SCHEDULES}, got "
+                             f"{self.lr_schedule!r}")
         if not self.max_grad_norm >= 0:
             raise ValueError("DistillConfig.max_grad_norm must be >= 0 (0: no clipping), got "
                              f"{self.max_grad_norm!r}")
@@ -162,7 +171,9 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
 
     ``teacher_features`` / ``student_features`` map a batch of stored actual / alternative
     transitions to the encoders' inputs."""
-    optimizer = optax.adam(config.learning_rate)
+    rate = (optax.cosine_decay_schedule(config.learning_rate, config.steps)
+            if config.lr_schedule == "cosine" else config.learning_rate)
+    optimizer = optax.adam(rate)
     if config.max_grad_norm > 0:
         optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optimizer)
     loss_and_grad = jax.value_and_grad(distillation_loss, has_aux=True)
