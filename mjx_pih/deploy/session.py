@@ -154,71 +154,16 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         if motion == "privileged":
             raise ValueError("privileged m is for m exports; a force export's context is the "
                              "F/T reading f")
-        return _force_trial(adapter, safe, setup, max_steps, on_step)
-    if missed == "auto":
-        missed = missed_m_for(policy.manifest)
-    simulated = hasattr(robot, "privileged_motion_terms")  # ground truth, for diagnosis
-    if motion == "privileged" and not simulated:
-        raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
-    detector = vision.detector_for(robot.geometry)
-    agreement = MotionAgreement() if simulated else None
-    runner_s = vision_s = 0.0
-    detected = 0
-    pose = safe.pose()
-    image = robot.grab_image()
-    t0 = time.perf_counter()
-    det = vision.detect(image, pose[2], detector)
-    vision_s += time.perf_counter() - t0
-    in_episode = 0
-    for t in range(max_steps):
-        t0 = time.perf_counter()
-        action = adapter.act(pose)
-        runner_s += time.perf_counter() - t0
-        safe.command(action)
-        nxt = safe.pose()
-        image = robot.grab_image()
-        t0 = time.perf_counter()
-        det_next = vision.detect(image, nxt[2], detector)
-        vision_s += time.perf_counter() - t0
-        both = det.valid and det_next.valid
-        terms = camera_motion_terms(det, det_next, pose, nxt, setup.hole_height,
-                                    setup.yaw_scale)
-        if agreement is not None:
-            privileged = robot.privileged_motion_terms(pose, nxt)
-            agreement.add(terms, privileged, both)
-            if motion == "privileged":
-                terms = privileged
-        m = float(terms.sum())
-        detected += int(both)
-        in_episode += 1
-        success = bool(nxt[2] <= -setup.success_depth)
-        ended = success or in_episode >= setup.episode_length
-        t0 = time.perf_counter()
-        adapter.observe(pose, action, nxt, m, ended,
-                        informative=both or motion == "privileged" or missed == "zero")
-        runner_s += time.perf_counter() - t0
-        if on_step is not None:
-            on_step(t, {"pose": nxt, "action": action, "m": m,
-                        "detection": det_next, "image": image, "success": success})
-        if success:
-            return TrialResult(True, t + 1, adapter.updates, detected / (t + 1), runner_s,
-                               vision_s, agreement)
-        pose, det = nxt, det_next
-        if in_episode >= setup.episode_length and t + 1 < max_steps:
-            return_to_start(safe, setup.start)
-            in_episode = 0
-            pose = safe.pose()
-            det = vision.detect(robot.grab_image(), pose[2], detector)
-    return TrialResult(False, max_steps, adapter.updates, detected / max_steps, runner_s,
-                       vision_s, agreement)
-
-
-def _force_trial(adapter, safe: SafeRobot, setup: TrialSetup, max_steps: int,
-                 on_step) -> TrialResult:
-    """``run_trial`` of a force export: the context is (o, a, o′, f), f the wrench read
-    after each move (the one the safety layer checked), as the env's ``force_torque``."""
+        sense = _ForceSense()
+    else:
+        if missed == "auto":
+            missed = missed_m_for(policy.manifest)
+        if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
+            raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
+        sense = _CameraSense(robot, setup, motion, missed)
     runner_s = 0.0
     pose = safe.pose()
+    sense.start(pose)
     in_episode = 0
     for t in range(max_steps):
         t0 = time.perf_counter()
@@ -226,20 +171,82 @@ def _force_trial(adapter, safe: SafeRobot, setup: TrialSetup, max_steps: int,
         runner_s += time.perf_counter() - t0
         safe.command(action)
         nxt = safe.pose()
-        wrench = safe.wrench
+        signal, informative, info = sense.after_move(pose, nxt, safe)
         in_episode += 1
         success = bool(nxt[2] <= -setup.success_depth)
         ended = success or in_episode >= setup.episode_length
         t0 = time.perf_counter()
-        adapter.observe(pose, action, nxt, wrench, ended)
+        adapter.observe(pose, action, nxt, signal, ended, informative=informative)
         runner_s += time.perf_counter() - t0
         if on_step is not None:
-            on_step(t, {"pose": nxt, "action": action, "wrench": wrench, "success": success})
+            on_step(t, {"pose": nxt, "action": action, **info, "success": success})
         if success:
-            return TrialResult(True, t + 1, adapter.updates, None, runner_s, 0.0)
+            return sense.result(True, t + 1, adapter.updates, runner_s)
         pose = nxt
         if in_episode >= setup.episode_length and t + 1 < max_steps:
             return_to_start(safe, setup.start)
             in_episode = 0
             pose = safe.pose()
-    return TrialResult(False, max_steps, adapter.updates, None, runner_s, 0.0)
+            sense.start(pose)
+    return sense.result(False, max_steps, adapter.updates, runner_s)
+
+
+class _ForceSense:
+    """The context's signal of a force export: the wrench read after each move (the one the
+    safety layer checked), as the env's ``force_torque``; no image, no m."""
+
+    def start(self, pose) -> None:
+        """Nothing to sense at the start pose."""
+
+    def after_move(self, pose, nxt, safe):
+        """(f, informative, on_step fields) of the move pose → nxt."""
+        wrench = safe.wrench
+        return wrench, True, {"wrench": wrench}
+
+    def result(self, success, steps, updates, runner_s) -> TrialResult:
+        return TrialResult(success, steps, updates, None, runner_s, 0.0)
+
+
+class _CameraSense:
+    """The context's signal of an m export: camera m from the images before and after each
+    move (or the privileged m, diagnosis only), compared with privileged m on a simulated
+    robot."""
+
+    def __init__(self, robot, setup: TrialSetup, motion: str, missed: str):
+        self.robot, self.setup, self.motion, self.missed = robot, setup, motion, missed
+        self.detector = vision.detector_for(robot.geometry)
+        simulated = hasattr(robot, "privileged_motion_terms")  # ground truth, for diagnosis
+        self.agreement = MotionAgreement() if simulated else None
+        self.vision_s, self.detected, self.det = 0.0, 0, None
+
+    def _detect(self, pose):
+        image = self.robot.grab_image()
+        t0 = time.perf_counter()
+        det = vision.detect(image, pose[2], self.detector)
+        self.vision_s += time.perf_counter() - t0
+        return image, det
+
+    def start(self, pose) -> None:
+        """Detect the features at the (start) pose a move will leave from."""
+        _, self.det = self._detect(pose)
+
+    def after_move(self, pose, nxt, safe):
+        """(m, informative, on_step fields) of the move pose → nxt."""
+        image, det_next = self._detect(nxt)
+        both = self.det.valid and det_next.valid
+        terms = camera_motion_terms(self.det, det_next, pose, nxt, self.setup.hole_height,
+                                    self.setup.yaw_scale)
+        if self.agreement is not None:
+            privileged = self.robot.privileged_motion_terms(pose, nxt)
+            self.agreement.add(terms, privileged, both)
+            if self.motion == "privileged":
+                terms = privileged
+        m = float(terms.sum())
+        self.detected += int(both)
+        self.det = det_next
+        informative = both or self.motion == "privileged" or self.missed == "zero"
+        return m, informative, {"m": m, "detection": det_next, "image": image}
+
+    def result(self, success, steps, updates, runner_s) -> TrialResult:
+        return TrialResult(success, steps, updates, self.detected / steps, runner_s,
+                           self.vision_s, self.agreement)
