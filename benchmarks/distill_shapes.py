@@ -23,6 +23,20 @@ benchmarks/results/archive/distill_shapes_cpu/:
       --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
       --shapes GPGH GPCS --samples 4000 --tasks 10 --steps 3000 --lr 1e-3 --episodes 30 \\
       --export-dir runs/distill_shapes --out-dir benchmarks/results/archive/distill_shapes_cpu
+
+The settings chosen by measurement on CPSH (docs/decisions.md, "F/T distillation on the
+robot"), the run of benchmarks/results/archive/distill_shapes_t40_cosine_cpu/:
+
+  python -m benchmarks.distill_shapes \\
+      --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
+      --shapes GPGH GPCS --samples 4000 --tasks 40 --steps 10000 --lr 1e-3 \\
+      --lr-schedule cosine --episodes 100 --skip-baselines \\
+      --export-dir runs/distill_shapes_final \\
+      --out-dir benchmarks/results/archive/distill_shapes_t40_cosine_cpu
+
+``--dagger-samples N`` adds a second round: the first encoder deploys on the same holes
+(``mjx_pih.deploy.collect.collect_adaptive``), its moves join the data, and a fresh encoder
+is trained on both.
 """
 
 from __future__ import annotations

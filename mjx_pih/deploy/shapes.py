@@ -12,19 +12,20 @@
 
 A shape is data; its scene is the CPSH scene (joints, servos, F/T site, camera, option) with
 the plate's colliding geoms and the peg's geom replaced by the shape's pieces, so every
-shape moves, senses and is commanded exactly as CPSH. Frames are the CPSH scene's: z = 0 is
-the top of the mating feature (the plate's top for a hole, the shaft's top for GPCS), so a
-blocked peg rests at z ≈ 0 and an inserted one has its tip ``success_depth_mm`` below it,
-for every shape; the z joint limit at −``hole_depth_mm`` is the hole floor (the plate's
-surface under the shaft for GPCS, which is also its height).
+shape moves, senses and is commanded as CPSH; the gear scenes step physics finer
+(``TIMESTEP_DIVISOR``, ``SOLVER_ITERATIONS``), a move lasting as long. Frames are the CPSH
+scene's: z = 0 is the top of the mating feature (the plate's top for a hole, the shaft's top
+for GPCS), so a blocked peg rests at z ≈ 0 and an inserted one has its tip
+``success_depth_mm`` below it, for every shape; the z joint limit at −``hole_depth_mm`` is
+the hole floor (the plate's surface under the shaft for GPCS, which is also its height).
 
 Contacts are the CPSH scene's (solref, solimp, friction), and so is their softness: a peg
-landing on the top sinks ~0.2 mm into it for a step. A many-piece peg over a hole then has
-pieces overlapping the hole's edge by less than that, which the contact resolves sideways,
-towards the hole: the capture range is wider than CPSH's. ``benchmarks.peg_shapes`` measures
-it (0.5 mm clearance, nine directions): every press went in up to 0.6 mm off for CPSH and
-GPGH and 0.7 mm for GPCS, and stayed on top from 1.0 mm (CPSH) and 1.25 mm (GPGH, GPCS); in
-between some pressed pegs slid in.
+landing on the top sinks into it for a step (~0.2 mm at CPSH's 2 ms, less at the gear
+scenes' 0.5 ms). A many-piece peg over a hole then has pieces overlapping the hole's edge by
+less than that, which the contact resolves sideways, towards the hole: the capture range is
+a little wider than CPSH's. ``benchmarks.peg_shapes`` measures it (0.5 mm clearance, nine
+directions): every press went in up to 0.6 mm off for CPSH and 0.7 mm for GPGH and GPCS,
+and stayed on top from 1.0 mm for all three.
 
 Needs mujoco and numpy; not jax.
 """
