@@ -87,7 +87,8 @@ def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = Fal
         path = os.path.join(tmp, "summary.json")
         rc = cli.main([export_dir, "--shape", shape, "--tasks", which,
                        "--episodes", str(args.episodes), "--steps", str(args.adapt_steps),
-                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path]
+                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path,
+                       "--ft-tare", str(args.ft_tare)]
                       + (["--privileged-m"] if privileged else []))
         if rc != 0:
             raise RuntimeError(f"mjx-pih-deploy {export_dir} --shape {shape} exited {rc}")
@@ -153,7 +154,8 @@ def run(args) -> dict[str, dict]:
         robot = SimRobot(env_config, seed=args.seed + i, render=False, shape=shape)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
                                 config.prior_episodes, config.posterior_episodes,
-                                config.context_batch, seed=args.seed + i)
+                                config.context_batch, seed=args.seed + i,
+                                ft_tare=args.ft_tare)
         collect_s = time.perf_counter() - t0
         actual, alternative = robot_buffers(data.actual, data.alternative)
         agent, metrics = train_from_buffers(trainer, params, actual, alternative,
@@ -165,7 +167,8 @@ def run(args) -> dict[str, dict]:
             t1 = time.perf_counter()
             student = PearlPolicy.load(write(agent, f"{shape}_round1", extra))
             extra_data = collect_adaptive(student, robot, distill_tasks, args.dagger_samples,
-                                          args.adapt_steps, seed=args.seed + 100 + i)
+                                          args.adapt_steps, seed=args.seed + 100 + i,
+                                          ft_tare=args.ft_tare)
             data = merge(data, extra_data)
             actual, alternative = robot_buffers(data.actual, data.alternative)
             agent, metrics = train_from_buffers(trainer, params, actual, alternative,
@@ -206,6 +209,7 @@ def run(args) -> dict[str, dict]:
             "distill_samples_total": args.samples + args.dagger_samples,
             "distill_tasks": distill_tasks.tolist(),
             "episodes": args.episodes, "adapt_steps": args.adapt_steps, "mode": args.mode,
+            "ft_tare": args.ft_tare,
             "distillation": row, "cpsh_mjx_distillation": cpsh_row, "success": success,
             "exports": {"own": own, "cpsh_transfer": cpsh, "floor": floor},
         }
@@ -235,6 +239,9 @@ def main(argv=None) -> int:
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ft-tare", type=int, default=0, metavar="N",
+                        help="tare the F/T on N readings at the start pose before each episode, "
+                             "in the collection and in every deployment (0: no tare)")
     parser.add_argument("--skip-baselines", action="store_true",
                         help="only the own encoder: no floor, CPSH-transfer or teacher rows "
                              "(a sweep over the distillation's settings)")
@@ -250,7 +257,7 @@ def main(argv=None) -> int:
                  "adapt_steps", "prior_episodes"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
-    for name in ("posterior_episodes", "dagger_samples"):
+    for name in ("posterior_episodes", "dagger_samples", "ft_tare"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0")
     if not args.lr > 0:

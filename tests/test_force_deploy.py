@@ -296,3 +296,24 @@ def test_cli_runs_a_force_export_on_another_robot(exports, tmp_path):
     assert summary["robot_geometry"]["peg_size_mm"] == 8
     assert len(summary["per_episode"]) == 2 and summary["safety_stops"] == 0
     assert all(1 <= e["steps"] <= 5 for e in summary["per_episode"])
+
+
+def test_tare_removes_the_episodes_f_t_bias():
+    """``SafeRobot.tare`` at the start pose: the offset is the episode's bias up to the noise
+    of its readings' mean, later readings in free air are ~0, the force limit still sees the
+    raw reading; bad counts are clear errors."""
+    config = EnvConfig()
+    robot = SimRobot(config, seed=3, render=False)
+    robot.reset(np.zeros(3))
+    robot.ft_bias = np.array([0.3, -0.2, 0.25, 0.01, -0.012, 0.008])  # well above the noise
+    safe = SafeRobot(robot, np.full(3, 2 * MM), np.full(3, -0.05), np.full(3, 0.05))
+    noise = np.repeat(np.asarray(config.ft_noise_std), 3)
+    offset = safe.tare(25)
+    assert np.all(np.abs(offset - robot.ft_bias) < 4 * noise / 5)
+    safe.command(np.zeros(3))  # at rest in free air
+    assert np.all(np.abs(safe.wrench) < 4 * noise)
+    untared = SafeRobot(robot, np.full(3, 2 * MM), np.full(3, -0.05), np.full(3, 0.05))
+    untared.command(np.zeros(3))
+    assert np.all(np.abs(untared.wrench[3:] - robot.ft_bias[3:]) < 4 * noise[3:])
+    with pytest.raises(ValueError, match="readings must be an integer >= 1"):
+        safe.tare(0)

@@ -134,6 +134,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0)
     parser.add_argument("--force-limit", type=positive_float(MAX_FORCE_N), default=30.0,
                         help="N")
+    parser.add_argument("--ft-tare", type=bounded_int(0, 1000), default=0, metavar="N",
+                        help="force exports: tare the F/T on N readings at the start pose "
+                             "before each episode (0: no tare); use the collection's setting")
     parser.add_argument("--frames", default=None, help="save annotated frames into DIR")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
     parser.add_argument("--privileged-m", action="store_true",
@@ -357,7 +360,7 @@ def main(argv=None, make_robot=None) -> int:
         try:
             result = run_trial(policy, safe, setup, args.mode, args.steps, seed=trial_seed,
                                on_step=on_step, motion=motion, missed=missed,
-                               adapter=adapter)
+                               adapter=adapter, ft_tare=args.ft_tare if force else 0)
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
             result = TrialResult(False, args.steps, 0, None if force else 0.0, 0.0, 0.0)
@@ -387,6 +390,7 @@ def main(argv=None, make_robot=None) -> int:
         "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
         "motion": "F/T" if force else motion,
+        "ft_tare": args.ft_tare if force else None,
         "missed_m": None if force else missed,
         "ood": (None if ood_config is None else
                 {"radius_mm": args.ood_radius_mm, **dataclasses.asdict(ood_config)}),

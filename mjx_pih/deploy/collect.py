@@ -70,7 +70,7 @@ def _reward(pose: np.ndarray, task: np.ndarray, hole_depth: float) -> float:
 
 
 def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int, setup,
-           rng: np.random.Generator, max_stops: int) -> tuple[list, bool, int]:
+           rng: np.random.Generator, max_stops: int, tare: int = 0) -> tuple[list, bool, int]:
     """``moves`` stored moves of one run on ``z`` from the start pose, episodes of
     ``setup.episode_length`` (restarted on insertion, as the env's auto-reset).
 
@@ -78,7 +78,13 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
       (rows of (o, a, r, m, o′, done, f), whether any episode inserted, safety stops)."""
     robot = safe.robot
     rows, inserted, stops, in_episode = [], False, 0, 0
-    robot.reset(task)
+
+    def restart():  # a new episode at the start pose; the F/T tared there if asked
+        robot.reset(task)
+        if tare:
+            safe.tare(tare)
+
+    restart()
     hole_depth = -setup.hole_height
     while len(rows) < moves:
         pose = safe.pose()
@@ -90,7 +96,7 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
             stops += 1
             if stops > max_stops:
                 raise
-            robot.reset(task)  # the halted move is not stored; a new episode starts
+            restart()  # the halted move is not stored; a new episode starts
             in_episode = 0
             continue
         m = float(np.sum(robot.privileged_motion_terms(pose, nxt)))
@@ -100,10 +106,12 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
         in_episode += 1
         inserted |= done
         if done:
-            robot.reset(task)
+            restart()
             in_episode = 0
         elif in_episode >= setup.episode_length and len(rows) < moves:
             return_to_start(safe, setup.start)
+            if tare:
+                safe.tare(tare)
             in_episode = 0
     return rows, inserted, stops
 
@@ -117,7 +125,8 @@ def _stack(rows: list) -> tuple[dict, dict]:
 
 def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_episodes: int = 1,
                      posterior_episodes: int = 1, context_batch: int = 100, seed: int = 0,
-                     force_limit: float = 30.0, max_stops: int = 20) -> RobotCollection:
+                     force_limit: float = 30.0, max_stops: int = 20,
+                     ft_tare: int = 0) -> RobotCollection:
     """The actual and the alternative context of ``samples`` moves on ``tasks``.
 
     Args:
@@ -131,6 +140,8 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
       seed: z, action noise and posterior draws.
       force_limit: the safety layer's |F| limit, N.
       max_stops: safety stops tolerated per run before the collection gives up.
+      ft_tare: > 0 tares the F/T on that many readings at the start pose before each
+        episode (``SafeRobot.tare``), as ``session.run_trial`` does with the same setting.
     Returns:
       ``RobotCollection``; each task's runs one after another, each run's moves in order
       (prior phase of every run, then the posterior phase).
@@ -160,7 +171,7 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
         prior_rows = []
         for _ in range(runs):
             rows, hit, s = _phase(policy, safe, task, rng.standard_normal(latent),
-                                  prior_episodes * length, setup, rng, max_stops)
+                                  prior_episodes * length, setup, rng, max_stops, ft_tare)
             prior_rows += rows
             prior_hits += hit
             stops += s
@@ -174,7 +185,7 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
                 mean, var = policy.posterior(*policy.encode(features[idx]))
                 z = mean + np.sqrt(var) * rng.standard_normal(latent)
                 rows, hit, s = _phase(policy, safe, task, z, posterior_episodes * length, setup,
-                                      rng, max_stops)
+                                      rng, max_stops, ft_tare)
                 task_rows += rows
                 posterior_hits += hit
                 stops += s
@@ -199,7 +210,7 @@ def _check_robot(robot) -> None:
 
 def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps: int = 150,
                      seed: int = 0, force_limit: float = 30.0,
-                     max_stops: int = 20) -> RobotCollection:
+                     max_stops: int = 20, ft_tare: int = 0) -> RobotCollection:
     """The actual and the alternative context of ``samples`` moves of deployment-like trials.
 
     Per task, trials one after another until the task's share of moves is spent: each trial
@@ -217,6 +228,8 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
       seed: z, action noise and the F/T noise of the actor's draws.
       force_limit: the safety layer's |F| limit, N.
       max_stops: safety stops tolerated per task before the collection gives up.
+      ft_tare: > 0 tares the F/T on that many readings at the start pose before each
+        episode (``SafeRobot.tare``).
     Returns:
       ``RobotCollection``; ``prior_success`` is the fraction of trials that inserted
       (``posterior_success`` 0).
@@ -248,6 +261,8 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
         while len(rows) < per_task:
             adapter = Adapter(actor, "single", seed=int(rng.integers(2**31)))
             robot.reset(task)
+            if ft_tare:
+                safe.tare(ft_tare)
             trials += 1
             in_episode = 0
             for step in range(trial_steps):
@@ -276,6 +291,8 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                     break
                 if in_episode >= setup.episode_length and step + 1 < trial_steps:
                     return_to_start(safe, setup.start)
+                    if ft_tare:
+                        safe.tare(ft_tare)
                     in_episode = 0
         stops += task_stops
         a, f = _stack(rows)

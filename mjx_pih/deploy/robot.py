@@ -169,6 +169,28 @@ class SafeRobot:
         self.force_limit = limit
         self.aim_low, self.aim_high = self.low + margin, self.high - margin
         self.wrench: np.ndarray | None = None  # the reading after the last move (checked)
+        self.ft_offset = np.zeros(6)  # the last tare, subtracted from every later reading
+
+    def tare(self, readings: int = 10) -> np.ndarray:
+        """Zero the F/T as a robot does before a task: the mean of ``readings`` wrenches, the
+        peg at rest in free air (the start pose), is subtracted from every later reading
+        (``wrench``); the force limit still sees the raw reading. Returns the offset.
+
+        Raises:
+          ValueError for ``readings`` < 1; ``SafetyStop`` for a bad reading or one above the
+          force limit (the peg is not in free air)."""
+        if isinstance(readings, bool) or not isinstance(readings, int) or readings < 1:
+            raise ValueError(f"readings must be an integer >= 1, got {readings!r}")
+        values = np.asarray([self.robot.read_wrench() for _ in range(readings)], np.float64)
+        if values.shape != (readings, 6) or not np.all(np.isfinite(values)):
+            self._halt(f"bad wrench reading while taring: {values}")
+        offset = values.mean(axis=0)
+        force = float(np.linalg.norm(offset[:3]))
+        if not force <= self.force_limit:
+            self._halt(f"force {force:.1f} N while taring, above the limit "
+                       f"{self.force_limit:.1f} N")
+        self.ft_offset = offset
+        return offset
 
     def _halt(self, message: str):
         self.robot.stop()
@@ -214,5 +236,6 @@ class SafeRobot:
         force = float(np.linalg.norm(wrench[:3]))
         if not force <= self.force_limit:
             self._halt(f"force {force:.1f} N above the limit {self.force_limit:.1f} N")
-        self.wrench = wrench  # one reading per move: the F/T context uses the checked one
+        # one reading per move: the F/T context uses the checked one, less the last tare
+        self.wrench = wrench - self.ft_offset
         return delta

@@ -118,7 +118,8 @@ def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) ->
 def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str,
               max_steps: int, seed: int = 0,
               on_step: Callable[[int, dict], None] | None = None,
-              motion: str = "camera", missed: str = "auto", adapter=None) -> TrialResult:
+              motion: str = "camera", missed: str = "auto", adapter=None,
+              ft_tare: int = 0) -> TrialResult:
     """One trial from the start pose; ``on_step(t, info)`` sees every step (progress, frames).
 
     ``adapter``: what picks z and learns from the transitions — None for a
@@ -127,7 +128,9 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
 
     A force export (``policy.sensor == "force"``) runs on F/T alone: each move's checked
     wrench (``SafeRobot.wrench``) is f; no image is grabbed, no m computed, and ``motion``
-    and ``missed`` do not apply.
+    and ``missed`` do not apply. ``ft_tare > 0`` tares the F/T on that many readings at the
+    start pose before each episode (``SafeRobot.tare``), as the collection does with the
+    same setting.
 
     ``motion="privileged"`` (simulated robots only, for diagnosis) feeds the agent m from the
     robot's true hole instead of camera m; detections are still made and counted. On a robot
@@ -154,7 +157,7 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         if motion == "privileged":
             raise ValueError("privileged m is for m exports; a force export's context is the "
                              "F/T reading f")
-        sense = _ForceSense()
+        sense = _ForceSense(safe, ft_tare)
     else:
         if missed == "auto":
             missed = missed_m_for(policy.manifest)
@@ -195,8 +198,13 @@ class _ForceSense:
     """The context's signal of a force export: the wrench read after each move (the one the
     safety layer checked), as the env's ``force_torque``; no image, no m."""
 
+    def __init__(self, safe: SafeRobot, tare: int):
+        self.safe, self.tare = safe, tare
+
     def start(self, pose) -> None:
-        """Nothing to sense at the start pose."""
+        """Tare the F/T at the start pose (free air), if asked."""
+        if self.tare:
+            self.safe.tare(self.tare)
 
     def after_move(self, pose, nxt, safe):
         """(f, informative, on_step fields) of the move pose → nxt."""
