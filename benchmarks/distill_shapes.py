@@ -161,7 +161,8 @@ def run(args) -> dict[str, dict]:
         agent, metrics = train_from_buffers(trainer, params, actual, alternative,
                                             jax.random.fold_in(key, 10 + i), config)
         extra = {**source, "distill_samples": args.samples + args.dagger_samples,
-                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTE}
+                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTE,
+                 "ft_tare": args.ft_tare}  # mjx-pih-deploy tares as the collection did
         dagger = None
         if args.dagger_samples:  # the first encoder acts; its moves join the data
             t1 = time.perf_counter()

@@ -317,3 +317,29 @@ def test_tare_removes_the_episodes_f_t_bias():
     assert np.all(np.abs(untared.wrench[3:] - robot.ft_bias[3:]) < 4 * noise[3:])
     with pytest.raises(ValueError, match="readings must be an integer >= 1"):
         safe.tare(0)
+
+
+def test_cli_tares_as_the_export_says(agent, tmp_path, monkeypatch):
+    """mjx-pih-deploy tares before every episode with the export's ``ft_tare`` (the setting
+    its data was collected with), unless ``--ft-tare`` says otherwise; a bad value is a
+    clear error, exit 2."""
+    _, params = agent
+    tasks = np.array([[1e-3, 1e-3, 0.0]])
+    tared = str(tmp_path / "tared")
+    export_params(params, PEARL, ENV, tared, sensor="force", train_tasks=tasks,
+                  extra={"ft_tare": 4})
+    calls = []
+    original = SafeRobot.tare
+    monkeypatch.setattr(SafeRobot, "tare", lambda self, n=10: calls.append(n) or original(self, n))
+    for flags, expected in (([], 4), (["--ft-tare", "0"], 0)):
+        out = tmp_path / f"deploy{len(flags)}.json"
+        calls.clear()
+        rc = cli.main([tared, "--episodes", "2", "--steps", "3", "--quiet", "--out", str(out)]
+                      + flags)
+        assert rc == 0
+        assert json.loads(out.read_text())["ft_tare"] == expected
+        assert calls == ([expected] * 2 if expected else [])  # one tare per episode start
+    bad = str(tmp_path / "bad")
+    export_params(params, PEARL, ENV, bad, sensor="force", train_tasks=tasks,
+                  extra={"ft_tare": "ten"})
+    assert cli.main([bad, "--episodes", "1", "--steps", "2", "--quiet"]) == 2

@@ -119,6 +119,7 @@ def _agreement_split(results) -> dict | None:
 MAX_EPISODES = 100_000
 MAX_STEPS = 100_000
 MAX_FORCE_N = 1000.0
+MAX_TARE = 1000  # F/T readings per tare
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -134,9 +135,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0)
     parser.add_argument("--force-limit", type=positive_float(MAX_FORCE_N), default=30.0,
                         help="N")
-    parser.add_argument("--ft-tare", type=bounded_int(0, 1000), default=0, metavar="N",
+    parser.add_argument("--ft-tare", type=bounded_int(0, MAX_TARE), default=None, metavar="N",
                         help="force exports: tare the F/T on N readings at the start pose "
-                             "before each episode (0: no tare); use the collection's setting")
+                             "before each episode (0: no tare; default: the export's "
+                             "ft_tare, the setting its data was collected with, else 0)")
     parser.add_argument("--frames", default=None, help="save annotated frames into DIR")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
     parser.add_argument("--privileged-m", action="store_true",
@@ -289,6 +291,11 @@ def main(argv=None, make_robot=None) -> int:
         if force and (args.privileged_m or args.frames):
             raise ValueError("a force export runs on F/T alone: --privileged-m and --frames "
                              "are for camera-m exports")
+        ft_tare = args.ft_tare if args.ft_tare is not None else manifest.get("ft_tare", 0)
+        if isinstance(ft_tare, bool) or not isinstance(ft_tare, int) or not (
+                0 <= ft_tare <= MAX_TARE):
+            raise ValueError(f"the export's ft_tare must be an integer in [0, {MAX_TARE}], got "
+                             f"{ft_tare!r}")
         if args.shape != "CPSH" and not (force or args.privileged_m):
             raise ValueError(f"--shape {args.shape}: camera m detects the square hole only; "
                              "add --privileged-m (or deploy an F/T export)")
@@ -360,7 +367,7 @@ def main(argv=None, make_robot=None) -> int:
         try:
             result = run_trial(policy, safe, setup, args.mode, args.steps, seed=trial_seed,
                                on_step=on_step, motion=motion, missed=missed,
-                               adapter=adapter, ft_tare=args.ft_tare if force else 0)
+                               adapter=adapter, ft_tare=ft_tare if force else 0)
             stop = None
         except SafetyStop as err:  # the robot was halted; the episode counts as failed
             result = TrialResult(False, args.steps, 0, None if force else 0.0, 0.0, 0.0)
@@ -390,7 +397,7 @@ def main(argv=None, make_robot=None) -> int:
         "tasks": args.tasks, "episodes": args.episodes,
         "steps": args.steps, "mode": args.mode, "seed": args.seed,
         "motion": "F/T" if force else motion,
-        "ft_tare": args.ft_tare if force else None,
+        "ft_tare": ft_tare if force else None,
         "missed_m": None if force else missed,
         "ood": (None if ood_config is None else
                 {"radius_mm": args.ood_radius_mm, **dataclasses.asdict(ood_config)}),
