@@ -506,7 +506,7 @@ def test_written_exports_have_ordinary_permissions(export, tmp_path):
 NUMBER_TEXT = (st.integers(-2**80, 2**80).map(str) | st.floats().map(repr) | st.text(max_size=6)
                | st.sampled_from(["nan", "inf", "-inf", "1e309", "0x10", "1_000", " 5", "", "-0"]))
 DEPLOY_BOUNDS = {"--episodes": (1, 100_000), "--steps": (1, 100_000), "--seed": (0, 2**32 - 1),
-                 "--force-limit": (0, 1000.0)}
+                 "--force-limit": (0, 1000.0), "--ft-tare": (0, 1000)}
 
 
 @settings(max_examples=150, deadline=None, derandomize=True,
