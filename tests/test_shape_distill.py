@@ -183,3 +183,15 @@ def test_per_shape_export_is_refused_by_a_robot_without_ft(distilled, capsys):
     assert made[0].moves == 0
     rc = cli.main([path, "--shape", "GPGH", "--episodes", "1", "--steps", "5", "--quiet"])
     assert rc == 0
+
+
+@pytest.mark.parametrize("flag, value", [("--dagger-samples", "-1"), ("--ft-tare", "-1"),
+                                         ("--prior-episodes", "0")])
+def test_distill_shapes_refuses_bad_round_sizes(flag, value, capsys):
+    """The benchmark's DAgger, tare and collection-split flags: a bad value exits 2 naming
+    the flag, before any collection."""
+    from benchmarks import distill_shapes
+
+    with pytest.raises(SystemExit) as exit_:
+        distill_shapes.main(["--export", EXPORT, flag, value])
+    assert exit_.value.code == 2 and flag in capsys.readouterr().err
