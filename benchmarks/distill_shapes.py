@@ -23,6 +23,23 @@ benchmarks/results/archive/distill_shapes_cpu/:
       --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
       --shapes GPGH GPCS --samples 4000 --tasks 10 --steps 3000 --lr 1e-3 --episodes 30 \\
       --export-dir runs/distill_shapes --out-dir benchmarks/results/archive/distill_shapes_cpu
+
+The settings chosen by measurement on CPSH (docs/decisions.md, "F/T distillation on the
+robot" and "F/T tare before each episode"), the run of
+benchmarks/results/archive/distill_shapes_t40_cosine_tare_dagger_cpu/ (without the DAgger
+split, ``--samples 4000``: distill_shapes_t40_cosine_tare_cpu/; without ``--ft-tare`` too:
+distill_shapes_t40_cosine_cpu/):
+
+  python -m benchmarks.distill_shapes \\
+      --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
+      --shapes GPGH GPCS --samples 2000 --posterior-episodes 0 --dagger-samples 2000 \\
+      --tasks 40 --steps 10000 --lr 1e-3 --lr-schedule cosine --ft-tare 10 \\
+      --episodes 100 --skip-baselines --export-dir runs/distill_shapes_tare_dagger \\
+      --out-dir benchmarks/results/archive/distill_shapes_t40_cosine_tare_dagger_cpu
+
+``--dagger-samples N`` adds a second round: the first encoder deploys on the same holes
+(``mjx_pih.deploy.collect.collect_adaptive``), its moves join the data, and a fresh encoder
+is trained on both.
 """
 
 from __future__ import annotations
@@ -47,7 +64,7 @@ import numpy as np
 from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from benchmarks.distill_force import spread
 from mjx_pih.deploy import cli
-from mjx_pih.deploy.collect import collect_on_robot
+from mjx_pih.deploy.collect import collect_adaptive, collect_on_robot, merge
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.shapes import SHAPES
 from mjx_pih.deploy.sim_robot import SimRobot
@@ -73,7 +90,8 @@ def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = Fal
         path = os.path.join(tmp, "summary.json")
         rc = cli.main([export_dir, "--shape", shape, "--tasks", which,
                        "--episodes", str(args.episodes), "--steps", str(args.adapt_steps),
-                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path]
+                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path,
+                       "--ft-tare", str(args.ft_tare)]
                       + (["--privileged-m"] if privileged else []))
         if rc != 0:
             raise RuntimeError(f"mjx-pih-deploy {export_dir} --shape {shape} exited {rc}")
@@ -102,7 +120,9 @@ def run(args) -> dict[str, dict]:
     config = DistillConfig(samples=args.samples, num_tasks=args.tasks,
                            meta_batch=min(args.tasks, args.meta_batch),
                            context_batch=args.context_batch, steps=args.steps,
-                           learning_rate=args.lr)
+                           learning_rate=args.lr, lr_schedule=args.lr_schedule,
+                           prior_episodes=args.prior_episodes,
+                           posterior_episodes=args.posterior_episodes)
     config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
     key = jax.random.PRNGKey(args.seed)
     source = {"source_export": os.path.abspath(args.export), "distill_samples": args.samples,
@@ -114,20 +134,22 @@ def run(args) -> dict[str, dict]:
                       extra=extra)
         return path
 
-    floor = write(with_force_encoder(params, init_student(
+    floor = None if args.skip_baselines else write(with_force_encoder(params, init_student(
         jax.random.fold_in(key, 1), trainer.networks.encoder, env.observation_size,
         env.action_size)), "floor", {**source, "distill_samples": 0})
-    t0 = time.perf_counter()
-    cpsh_agent, cpsh_data, cpsh_metrics = distill(
-        trainer, params, jnp.asarray(distill_tasks, jnp.float32), jax.random.fold_in(key, 2),
-        config)
-    cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
-    cpsh_row = {"seconds": time.perf_counter() - t0,
-                "collection_prior_success": float(cpsh_data.prior_success),
-                "collection_posterior_success": float(cpsh_data.posterior_success),
-                **training_summary(cpsh_metrics)}
-    print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
-          f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
+    cpsh, cpsh_row = None, None
+    if not args.skip_baselines:
+        t0 = time.perf_counter()
+        cpsh_agent, cpsh_data, cpsh_metrics = distill(
+            trainer, params, jnp.asarray(distill_tasks, jnp.float32),
+            jax.random.fold_in(key, 2), config)
+        cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
+        cpsh_row = {"seconds": time.perf_counter() - t0,
+                    "collection_prior_success": float(cpsh_data.prior_success),
+                    "collection_posterior_success": float(cpsh_data.posterior_success),
+                    **training_summary(cpsh_metrics)}
+        print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
+              f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
     teacher = PearlPolicy.load(args.export)
     results = {}
     for i, shape in enumerate(args.shapes):
@@ -135,18 +157,37 @@ def run(args) -> dict[str, dict]:
         robot = SimRobot(env_config, seed=args.seed + i, render=False, shape=shape)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
                                 config.prior_episodes, config.posterior_episodes,
-                                config.context_batch, seed=args.seed + i)
+                                config.context_batch, seed=args.seed + i,
+                                ft_tare=args.ft_tare)
         collect_s = time.perf_counter() - t0
         actual, alternative = robot_buffers(data.actual, data.alternative)
         agent, metrics = train_from_buffers(trainer, params, actual, alternative,
                                             jax.random.fold_in(key, 10 + i), config)
-        own = write(agent, shape, {**source, "distill_data": f"SimRobot, {shape}",
-                                   "distill_motion": MOTION_NOTE})
+        extra = {**source, "distill_samples": args.samples + args.dagger_samples,
+                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTE,
+                 "ft_tare": args.ft_tare}  # mjx-pih-deploy tares as the collection did
+        dagger = None
+        if args.dagger_samples:  # the first encoder acts; its moves join the data
+            t1 = time.perf_counter()
+            student = PearlPolicy.load(write(agent, f"{shape}_round1", extra))
+            extra_data = collect_adaptive(student, robot, distill_tasks, args.dagger_samples,
+                                          args.adapt_steps, seed=args.seed + 100 + i,
+                                          ft_tare=args.ft_tare)
+            data = merge(data, extra_data)
+            actual, alternative = robot_buffers(data.actual, data.alternative)
+            agent, metrics = train_from_buffers(trainer, params, actual, alternative,
+                                                jax.random.fold_in(key, 20 + i), config)
+            dagger = {"samples": args.dagger_samples, "seconds": time.perf_counter() - t1,
+                      "round1_trial_success": extra_data.prior_success,
+                      "safety_stops": extra_data.safety_stops}
+            print(f"{shape}: round 1 encoder inserted {extra_data.prior_success:.0%} of its "
+                  f"collection trials", flush=True)
+        own = write(agent, shape, extra)
         ft = np.abs(data.alternative["force_torque"]).reshape(-1, 6)
         row = {"collection_s": collect_s, "distill_s": time.perf_counter() - t0 - collect_s,
                "collection_prior_success": data.prior_success,
                "collection_posterior_success": data.posterior_success,
-               "collection_safety_stops": data.safety_stops,
+               "collection_safety_stops": data.safety_stops, "dagger": dagger,
                "abs_force_torque_percentiles": {
                    str(q): np.percentile(ft, q, axis=0).tolist() for q in (50, 90, 99, 99.9)},
                **training_summary(metrics)}
@@ -155,12 +196,13 @@ def run(args) -> dict[str, dict]:
               f"{row['first_loss']:.2f} → {row['final_loss']:.2f}", flush=True)
         success = {}
         for which in ("train", "test"):
-            success[which] = {
-                "mp_force_own": deploy(own, shape, which, args),
-                "mp_force_cpsh_transfer": deploy(cpsh, shape, which, args),
-                "floor_undistilled": deploy(floor, shape, which, args),
-                "teacher_privileged_m": deploy(args.export, shape, which, args, privileged=True),
-            }
+            success[which] = {"mp_force_own": deploy(own, shape, which, args)}
+            if not args.skip_baselines:
+                success[which].update({
+                    "mp_force_cpsh_transfer": deploy(cpsh, shape, which, args),
+                    "floor_undistilled": deploy(floor, shape, which, args),
+                    "teacher_privileged_m": deploy(args.export, shape, which, args,
+                                                   privileged=True)})
             print(f"{shape} {which}: " + ", ".join(
                 f"{k} {v['success_rate']:.0%}" for k, v in success[which].items()), flush=True)
         results[shape] = {
@@ -168,8 +210,10 @@ def run(args) -> dict[str, dict]:
             "export": args.export, "variant": pearl.variant, "motion_source": "privileged",
             "motion_note": MOTION_NOTE,
             "distill_config": dataclasses.asdict(config),
+            "distill_samples_total": args.samples + args.dagger_samples,
             "distill_tasks": distill_tasks.tolist(),
             "episodes": args.episodes, "adapt_steps": args.adapt_steps, "mode": args.mode,
+            "ft_tare": args.ft_tare,
             "distillation": row, "cpsh_mjx_distillation": cpsh_row, "success": success,
             "exports": {"own": own, "cpsh_transfer": cpsh, "floor": floor},
         }
@@ -183,14 +227,28 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=4000, help="distillation moves per shape")
     parser.add_argument("--tasks", type=int, default=10, help="training holes collected on")
     parser.add_argument("--steps", type=int, default=3000, help="distillation gradient steps")
+    parser.add_argument("--prior-episodes", type=int, default=1,
+                        help="episodes per collection run on z ~ prior")
+    parser.add_argument("--posterior-episodes", type=int, default=1,
+                        help="episodes per collection run on z ~ the teacher's posterior (0: none)")
+    parser.add_argument("--dagger-samples", type=int, default=0,
+                        help="moves of a second round: the first encoder deploys on the same "
+                             "holes, its moves join the data and a fresh encoder is trained")
     parser.add_argument("--meta-batch", type=int, default=10, help="tasks per gradient step")
     parser.add_argument("--context-batch", type=int, default=100,
                         help="transitions per posterior")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant")
     parser.add_argument("--episodes", type=int, default=30, help="deployments per set")
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ft-tare", type=int, default=0, metavar="N",
+                        help="tare the F/T on N readings at the start pose before each episode, "
+                             "in the collection and in every deployment (0: no tare)")
+    parser.add_argument("--skip-baselines", action="store_true",
+                        help="only the own encoder: no floor, CPSH-transfer or teacher rows "
+                             "(a sweep over the distillation's settings)")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--export-dir", default="runs/distill_shapes",
                         help="where the force exports go (per shape, floor, CPSH)")
@@ -200,7 +258,8 @@ def main(argv=None) -> int:
     if not os.path.isdir(args.export):
         parser.error(f"no export directory {args.export}")
     check_at_least(parser, args, 1, "samples", "tasks", "steps", "meta_batch", "context_batch",
-                   "episodes", "adapt_steps")
+                   "episodes", "adapt_steps", "prior_episodes")
+    check_at_least(parser, args, 0, "posterior_episodes", "dagger_samples", "ft_tare")
     if not args.lr > 0:
         parser.error("--lr must be > 0")
     header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)

@@ -296,3 +296,50 @@ def test_cli_runs_a_force_export_on_another_robot(exports, tmp_path):
     assert summary["robot_geometry"]["peg_size_mm"] == 8
     assert len(summary["per_episode"]) == 2 and summary["safety_stops"] == 0
     assert all(1 <= e["steps"] <= 5 for e in summary["per_episode"])
+
+
+def test_tare_removes_the_episodes_f_t_bias():
+    """``SafeRobot.tare`` at the start pose: the offset is the episode's bias up to the noise
+    of its readings' mean, later readings in free air are ~0, the force limit still sees the
+    raw reading; bad counts are clear errors."""
+    config = EnvConfig()
+    robot = SimRobot(config, seed=3, render=False)
+    robot.reset(np.zeros(3))
+    robot.ft_bias = np.array([0.3, -0.2, 0.25, 0.01, -0.012, 0.008])  # well above the noise
+    safe = SafeRobot(robot, np.full(3, 2 * MM), np.full(3, -0.05), np.full(3, 0.05))
+    noise = np.repeat(np.asarray(config.ft_noise_std), 3)
+    offset = safe.tare(25)
+    assert np.all(np.abs(offset - robot.ft_bias) < 4 * noise / 5)
+    safe.command(np.zeros(3))  # at rest in free air
+    assert np.all(np.abs(safe.wrench) < 4 * noise)
+    untared = SafeRobot(robot, np.full(3, 2 * MM), np.full(3, -0.05), np.full(3, 0.05))
+    untared.command(np.zeros(3))
+    assert np.all(np.abs(untared.wrench[3:] - robot.ft_bias[3:]) < 4 * noise[3:])
+    with pytest.raises(ValueError, match="readings must be an integer >= 1"):
+        safe.tare(0)
+
+
+def test_cli_tares_as_the_export_says(agent, tmp_path, monkeypatch):
+    """mjx-pih-deploy tares before every episode with the export's ``ft_tare`` (the setting
+    its data was collected with), unless ``--ft-tare`` says otherwise; a bad value is a
+    clear error, exit 2."""
+    _, params = agent
+    tasks = np.array([[1e-3, 1e-3, 0.0]])
+    tared = str(tmp_path / "tared")
+    export_params(params, PEARL, ENV, tared, sensor="force", train_tasks=tasks,
+                  extra={"ft_tare": 4})
+    calls = []
+    original = SafeRobot.tare
+    monkeypatch.setattr(SafeRobot, "tare", lambda self, n=10: calls.append(n) or original(self, n))
+    for flags, expected in (([], 4), (["--ft-tare", "0"], 0)):
+        out = tmp_path / f"deploy{len(flags)}.json"
+        calls.clear()
+        rc = cli.main([tared, "--episodes", "2", "--steps", "3", "--quiet", "--out", str(out)]
+                      + flags)
+        assert rc == 0
+        assert json.loads(out.read_text())["ft_tare"] == expected
+        assert calls == ([expected] * 2 if expected else [])  # one tare per episode start
+    bad = str(tmp_path / "bad")
+    export_params(params, PEARL, ENV, bad, sensor="force", train_tasks=tasks,
+                  extra={"ft_tare": "ten"})
+    assert cli.main([bad, "--episodes", "1", "--steps", "2", "--quiet"]) == 2

@@ -12,19 +12,20 @@
 
 A shape is data; its scene is the CPSH scene (joints, servos, F/T site, camera, option) with
 the plate's colliding geoms and the peg's geom replaced by the shape's pieces, so every
-shape moves, senses and is commanded exactly as CPSH. Frames are the CPSH scene's: z = 0 is
-the top of the mating feature (the plate's top for a hole, the shaft's top for GPCS), so a
-blocked peg rests at z ≈ 0 and an inserted one has its tip ``success_depth_mm`` below it,
-for every shape; the z joint limit at −``hole_depth_mm`` is the hole floor (the plate's
-surface under the shaft for GPCS, which is also its height).
+shape moves, senses and is commanded as CPSH; the gear scenes step physics finer
+(``TIMESTEP_DIVISOR``, ``SOLVER_ITERATIONS``), a move lasting as long. Frames are the CPSH
+scene's: z = 0 is the top of the mating feature (the plate's top for a hole, the shaft's top
+for GPCS), so a blocked peg rests at z ≈ 0 and an inserted one has its tip
+``success_depth_mm`` below it, for every shape; the z joint limit at −``hole_depth_mm`` is
+the hole floor (the plate's surface under the shaft for GPCS, which is also its height).
 
 Contacts are the CPSH scene's (solref, solimp, friction), and so is their softness: a peg
-landing on the top sinks ~0.2 mm into it for a step. A many-piece peg over a hole then has
-pieces overlapping the hole's edge by less than that, which the contact resolves sideways,
-towards the hole: the capture range is wider than CPSH's. ``benchmarks.peg_shapes`` measures
-it (0.5 mm clearance, nine directions): every press went in up to 0.6 mm off for CPSH and
-GPGH and 0.7 mm for GPCS, and stayed on top from 1.0 mm (CPSH) and 1.25 mm (GPGH, GPCS); in
-between some pressed pegs slid in.
+landing on the top sinks into it for a step (~0.2 mm at CPSH's 2 ms, less at the gear
+scenes' 0.5 ms). A many-piece peg over a hole then has pieces overlapping the hole's edge by
+less than that, which the contact resolves sideways, towards the hole: the capture range is
+a little wider than CPSH's. ``benchmarks.peg_shapes`` measures it (0.5 mm clearance, nine
+directions): every press went in up to 0.6 mm off for CPSH and 0.7 mm for GPGH and GPCS,
+and stayed on top from 1.0 mm for all three.
 
 Needs mujoco and numpy; not jax.
 """
@@ -55,6 +56,19 @@ pressed onto the plate was thrown off it (GPGH 6, GPCS 3 of 70 presses at offset
 3 mm in ten directions); at 30 (15) none was (the cost of a move: ``benchmarks.peg_shapes``)."""
 LS_ITERATIONS = 15
 """Line-search iterations per solver iteration of the GPGH and GPCS scenes."""
+TIMESTEP_DIVISOR = 4
+"""The GPGH and GPCS scenes step physics at the config's timestep over this (the robot takes
+as many more steps per move phase, ``SimRobot``), so a move lasts as long as on CPSH.
+
+Why: a peg landing on the plate falls through it for a step before its contact forms (the
+chatter of ``mjx_pih.env_config``), ~0.2 mm at 2 ms. A gear peg resting off its hole has
+teeth and core over the hole's edges: where a geom overlaps a piece by a sliver narrower
+than that sink, the piece pushes it out sideways, and edges on opposite sides of the peg
+push the rigid peg (no tilt or yaw joint) in opposite directions, a couple its joints hold.
+At 2 ms, pressing the GPGH peg 2 mm down from 0.3 mm above 841 points of a 14 mm square
+read |τ| above 0.5 N·m at 40 of them, up to 14 N·m (kN contact forces; the contacts' real
+torque is below 0.1 N·m); at 0.5 ms at none, at most 0.15 N·m (GPCS: 0.09 and 0.03 N·m).
+The collection's F/T percentiles: ``benchmarks.distill_shapes`` (README)."""
 _PLATE_GEOMS = ("wall_xp", "wall_xn", "wall_yp", "wall_yn")
 _PEG_RGBA = (0.8, 0.5, 0.2, 1.0)
 
@@ -389,6 +403,7 @@ def scene_spec(config: EnvConfig, shape: str | Shape = "CPSH") -> mujoco.MjSpec:
     spec.modelname = shape.name.lower()
     spec.option.iterations = max(config.solver_iterations, SOLVER_ITERATIONS)
     spec.option.ls_iterations = max(config.ls_iterations, LS_ITERATIONS)
+    spec.option.timestep = config.timestep / TIMESTEP_DIVISOR
     peg_mass = spec.geom("peg").mass
     for name in (*_PLATE_GEOMS, "peg"):
         spec.delete(spec.geom(name))
