@@ -25,8 +25,9 @@ benchmarks/results/archive/distill_shapes_cpu/:
       --export-dir runs/distill_shapes --out-dir benchmarks/results/archive/distill_shapes_cpu
 
 The settings chosen by measurement on CPSH (docs/decisions.md, "F/T distillation on the
-robot" and "F/T tare before each episode"), the run of
-benchmarks/results/archive/distill_shapes_t40_cosine_tare_dagger_cpu/ (without the DAgger
+robot" and "F/T tare before each episode"), the runs of
+benchmarks/results/record/deployment/mp_force/ (each ``<shape>.json`` renamed
+``<shape>_seed<S>.json`` there; ``--seed S``; without the DAgger
 split, ``--samples 4000``: distill_shapes_t40_cosine_tare_cpu/; without ``--ft-tare`` too:
 distill_shapes_t40_cosine_cpu/):
 
@@ -35,7 +36,7 @@ distill_shapes_t40_cosine_cpu/):
       --shapes GPGH GPCS --samples 2000 --posterior-episodes 0 --dagger-samples 2000 \\
       --tasks 40 --steps 10000 --lr 1e-3 --lr-schedule cosine --ft-tare 10 \\
       --episodes 100 --skip-baselines --export-dir runs/distill_shapes_tare_dagger \\
-      --out-dir benchmarks/results/archive/distill_shapes_t40_cosine_tare_dagger_cpu
+      --out-dir runs/distill_shapes_tare_dagger
 
 ``--dagger-samples N`` adds a second round: the first encoder deploys on the same holes
 (``mjx_pih.deploy.collect.collect_adaptive``), its moves join the data, and a fresh encoder
