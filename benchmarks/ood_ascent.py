@@ -239,7 +239,7 @@ def weights_dict(config: OODConfig) -> dict:
     return {f: getattr(config, f) for f in ood.OODWeights._fields}
 
 
-SWEEP_FORMAT = "A1,A2,A3,LR[,BASELINE 0|1[,PROB_FORM[,POSTERIOR_CONTEXT]]]"
+SWEEP_FORMAT = "A1,A2,A3,LR[,BASELINE 0|1[,PROB_FORM[,POSTERIOR_CONTEXT[,A2_DECAY]]]]"
 
 
 def ascent_summary(out, holes, sets: dict, trials: int, total: int, clearance: float,
@@ -287,13 +287,18 @@ def parse_sweep(items, base: OODConfig) -> list[OODConfig]:
             values = [float(v) for v in parts[:5]]
         except ValueError:
             values = []
-        if not 4 <= len(parts) <= 7 or len(values) < min(len(parts), 5) or (
-                len(values) == 5 and values[4] not in (0.0, 1.0)):
+        try:
+            decay = [float(v) for v in parts[7:]]
+        except ValueError:
+            decay = None
+        if not 4 <= len(parts) <= 8 or len(values) < min(len(parts), 5) or (
+                len(values) == 5 and values[4] not in (0.0, 1.0)) or decay is None:
             raise ValueError(f"--sweep entry {item!r} is not {SWEEP_FORMAT}")
         fields = dict(zip(("alpha_1", "alpha_2", "alpha_3", "learning_rate"), values))
         if len(values) == 5:
             fields["baseline"] = bool(values[4])
-        fields.update(zip(("prob_form", "posterior_context"), parts[5:]))
+        fields.update(zip(("prob_form", "posterior_context"), parts[5:7]))
+        fields.update(zip(("alpha_2_decay",), decay))
         out.append(dataclasses.replace(base, **fields))  # OODConfig checks the names
     return out
 
@@ -361,6 +366,8 @@ def main(argv=None) -> None:
     parser.add_argument("--samples", type=int, default=defaults.samples, help="N per round")
     parser.add_argument("--alphas", type=float, nargs=3,
                         default=[defaults.alpha_1, defaults.alpha_2, defaults.alpha_3])
+    parser.add_argument("--alpha-2-decay", type=float, default=defaults.alpha_2_decay,
+                        help="α₂'s factor per round (OODConfig.alpha_2_decay; 1: constant)")
     parser.add_argument("--lr", type=float, default=defaults.learning_rate)
     parser.add_argument("--grad-steps", type=int, default=defaults.grad_steps)
     parser.add_argument("--baseline", action="store_true",
@@ -396,7 +403,8 @@ def main(argv=None) -> None:
     args.reach = args.reach or args.reach_only
     try:
         config = OODConfig(alpha_1=args.alphas[0], alpha_2=args.alphas[1],
-                           alpha_3=args.alphas[2], samples=args.samples,
+                           alpha_3=args.alphas[2], alpha_2_decay=args.alpha_2_decay,
+                           samples=args.samples,
                            learning_rate=args.lr, grad_steps=args.grad_steps,
                            step_budget=args.budget, baseline=args.baseline,
                            prob_form=args.prob_form,

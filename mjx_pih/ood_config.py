@@ -52,6 +52,10 @@ class OODConfig:
     alpha_2: float = 1e-3
     """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore (with the
     density the first term also scales as 1/σ²: docs/decisions.md)."""
+    alpha_2_decay: float = 1.0
+    """α₂'s factor per round: round r (0 first) weighs the width term α₂ · decay^r, so a
+    wide posterior explores early and may narrow onto the hole later (1: constant, the
+    paper; docs/decisions.md, "OOD latent ascent")."""
     alpha_3: float = 1.0
     """α₃: weight of Σ_d (μ_d − sg(μᵢ,d))², which keeps each round's move of μ small."""
     samples: int = 100
@@ -85,6 +89,11 @@ class OODConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"OODConfig.{name} must be a finite number > 0, got {value!r}")
+        decay = self.alpha_2_decay
+        if not (isinstance(decay, (int, float)) and not isinstance(decay, bool)
+                and math.isfinite(decay) and 0 < decay <= 1):
+            raise ValueError(f"OODConfig.alpha_2_decay must be a number in (0, 1], "
+                             f"got {decay!r}")
         if not isinstance(self.baseline, bool):
             raise ValueError(  # noqa: TRY004 - every bad setting is a ValueError
                 f"OODConfig.baseline must be True or False, got {self.baseline!r}")
@@ -97,6 +106,10 @@ class OODConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"OODConfig.{name} must be an integer >= 1, got {value!r}")
+
+    def alpha_2_at(self, round_index: int) -> float:
+        """α₂ of round ``round_index`` (0: the first after the exploration)."""
+        return self.alpha_2 * self.alpha_2_decay ** round_index
 
     def rounds(self, explore_steps: int) -> int:
         """Rounds of N samples that fit the budget after ``explore_steps`` of exploration.

@@ -40,13 +40,15 @@ def exported(tmp_path_factory):
     return out, nets
 
 
-@pytest.mark.parametrize("context, form", [("round", "density"), ("sampled", "normalised"),
-                                           ("explored", "log")])
-def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported, context, form):
+@pytest.mark.parametrize("context, form, decay", [
+    ("round", "density", 1.0), ("sampled", "normalised", 1.0), ("explored", "log", 1.0),
+    ("round", "normalised", 0.1)])
+def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported, context, form, decay):
     out, nets = exported
     policy = PearlPolicy.load(out)
     config = OODConfig(samples=4, grad_steps=3, learning_rate=1e-2, step_budget=3 + 2 * 4,
-                       posterior_context=context, prob_form=form)
+                       posterior_context=context, prob_form=form, alpha_2=0.5,
+                       alpha_2_decay=decay)
     adapter = OODAdapter(policy, config, explore_steps=3, seed=0)
     rng = np.random.default_rng(0)
     contexts, zs, ms = [], [], []
@@ -73,9 +75,10 @@ def test_adapter_follows_the_jax_rounds_on_its_own_samples(exported, context, fo
             rows = slice(3 + 4 * r, 3 + 4 * (r + 1))
             loss_ctx = contexts[rows] if context == "round" else sampled
             sampled = sampled if context == "explored" else contexts[rows]
+            weights = ood.round_weights(ood.weights_of(config), r)  # as the jitted loop's
             encoder, opt, post, _ = ood.round_update(
                 nets.encoder.apply, config, encoder, opt, loss_ctx, zs[rows], ms[rows],
-                jnp.asarray(path[-1]), next_context=sampled)
+                jnp.asarray(path[-1]), next_context=sampled, weights=weights)
             path.append(np.asarray(post.mean))
     np.testing.assert_allclose(np.asarray(adapter.mean_path), np.asarray(path), rtol=1e-6,
                                atol=1e-9)
@@ -96,6 +99,7 @@ class NoRobot:
     (["--ood-samples", "0"], "OODConfig.samples"),
     (["--ood-alphas", "1", "0", "1"], "OODConfig.alpha_2"),
     (["--ood-lr", "-1"], "OODConfig.learning_rate"),
+    (["--ood-alpha-2-decay", "0"], "OODConfig.alpha_2_decay"),
     (["--ood-grad-steps", "0"], "OODConfig.grad_steps"),
     (["--steps", "60"], "step_budget"),
     (["--ood-radius-mm", "80"], "radii"),

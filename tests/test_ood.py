@@ -26,6 +26,8 @@ SMALL = {"envs_per_task": 2, "grad_steps": 2, "batch_size": 16, "context_batch":
     ("samples", 0), ("samples", -3), ("step_budget", 0), ("grad_steps", 0),
     ("alpha_1", 0.0), ("alpha_2", -1.0), ("alpha_3", float("nan")), ("learning_rate", 0.0),
     ("samples", 2.5), ("baseline", 1), ("prob_form", "logs"), ("posterior_context", 0),
+    ("alpha_2_decay", 0.0), ("alpha_2_decay", 1.5), ("alpha_2_decay", float("inf")),
+    ("alpha_2_decay", True),
 ])
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"OODConfig.{field}"):
@@ -36,6 +38,17 @@ def test_budget_must_leave_a_round():
     with pytest.raises(ValueError, match="step_budget"):
         OODConfig(samples=100, step_budget=120).rounds(50)
     assert OODConfig(samples=100, step_budget=375).rounds(50) == 3
+
+
+def test_alpha_2_decays_per_round():
+    config = OODConfig(alpha_2=2.0, alpha_2_decay=0.5)
+    assert [config.alpha_2_at(r) for r in range(3)] == [2.0, 1.0, 0.5]
+    assert OODConfig(alpha_2=2.0).alpha_2_at(40) == 2.0  # the default keeps α₂
+    weights = ood.weights_of(config)
+    for r in range(3):
+        np.testing.assert_allclose(float(ood.round_weights(weights, jnp.int32(r)).alpha_2),
+                                   config.alpha_2_at(r), rtol=1e-6)
+    assert float(ood.round_weights(weights, 2).alpha_3) == config.alpha_3
 
 
 def _linear_encoder(mean, variance):
@@ -220,6 +233,8 @@ def test_sampled_and_explored_contexts_start_each_round_at_the_sampling_posterio
     tasks, key = jnp.asarray(PointGoalEnv().tasks(2)), jax.random.PRNGKey(6)
     settings = [dataclasses.replace(config, posterior_context=c)
                 for c in ("round", "sampled", "explored")]
+    settings.append(dataclasses.replace(config, posterior_context="sampled", alpha_2=0.3,
+                                        alpha_2_decay=0.5))
     stacked = jax.tree.map(lambda *w: jnp.stack(w), *[ood.weights_of(c) for c in settings])
     out = jax.jit(jax.vmap(lambda w: ood.ood_adapt(trainer, params, tasks, key, config, 3,
                                                    weights=w)))(stacked)
@@ -227,6 +242,12 @@ def test_sampled_and_explored_contexts_start_each_round_at_the_sampling_posterio
     # L_OOD's posterior at a round's first step is the one its zₙ were drawn from: μ = μᵢ
     np.testing.assert_allclose(anchor_first[1:], 0.0, atol=1e-9)
     assert np.all(anchor_first[0] > 0)  # the round's own transitions give another posterior
+    # ... so its width term is α₂ of that round times Σ 1/σ² of the sampling posterior
+    width_first = np.asarray(out.loss_terms)[:, :, :, 0, 1]
+    precision = np.sum(1.0 / np.asarray(out.variance_path)[:, :, :-1], axis=-1)
+    for i in (1, 3):
+        alpha_2 = np.array([settings[i].alpha_2_at(r) for r in range(config.rounds(5))])
+        np.testing.assert_allclose(width_first[i], alpha_2 * precision[i], rtol=1e-5)
 
 
 # --- the NumPy twin ------------------------------------------------------------------------

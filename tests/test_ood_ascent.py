@@ -49,6 +49,7 @@ def test_reach_of_holes_is_the_nearest_final_position():
 @pytest.mark.parametrize("flags", [
     ["--samples", "0"], ["--alphas", "1", "-1", "1"], ["--budget", "60"], ["--trials", "0"],
     ["--radii", "80"], ["--sweep", "1,1,1"], ["--sweep", "1,0,1,1e-3"],
+    ["--alpha-2-decay", "0"], ["--sweep", "1,1,1,1e-3,0,normalised,round,0.9,1"],
 ])
 def test_bad_inputs_stop_before_any_rollout(tmp_path, flags):
     with pytest.raises(SystemExit):
@@ -75,5 +76,9 @@ def test_sweep_entries_keep_the_base_budget():
     assert (three.prob_form, three.posterior_context, three.baseline) == (
         "normalised", "sampled", False)
     assert parse_sweep(["2,0.1,30,1e-3,1,log"], base)[0].posterior_context == "round"
+    (four,) = parse_sweep(["2,0.1,30,1e-3,0,normalised,round,0.9"], base)
+    assert (four.alpha_2_decay, three.alpha_2_decay) == (0.9, base.alpha_2_decay)
+    with pytest.raises(ValueError, match="OODConfig.alpha_2_decay"):
+        parse_sweep(["2,0.1,30,1e-3,0,normalised,round,1.5"], base)
     with pytest.raises(ValueError, match="OODConfig.prob_form"):
         parse_sweep(["2,0.1,30,1e-3,0,densty"], base)

@@ -84,7 +84,8 @@ def _ood_setup(args, manifest: dict):
     fields = {"samples": args.ood_samples, "learning_rate": args.ood_lr,
               "grad_steps": args.ood_grad_steps, "step_budget": args.steps,
               "baseline": args.ood_baseline or None, "prob_form": args.ood_prob_form,
-              "posterior_context": args.ood_posterior_context}
+              "posterior_context": args.ood_posterior_context,
+              "alpha_2_decay": args.ood_alpha_2_decay}
     if args.ood_alphas is not None:
         fields.update(zip(("alpha_1", "alpha_2", "alpha_3"), args.ood_alphas))
     config = OODConfig(**{k: v for k, v in fields.items() if v is not None})
@@ -164,6 +165,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ood.add_argument("--ood-samples", type=int, default=None, help="N per round")
     ood.add_argument("--ood-alphas", type=float, nargs=3, default=None,
                      metavar=("A1", "A2", "A3"), help="α₁ α₂ α₃ of L_OOD")
+    ood.add_argument("--ood-alpha-2-decay", type=float, default=None,
+                     help="α₂'s factor per round (OODConfig.alpha_2_decay; 1: constant)")
     ood.add_argument("--ood-lr", type=float, default=None, help="Adam learning rate")
     ood.add_argument("--ood-grad-steps", type=int, default=None, help="Adam steps per round")
     ood.add_argument("--ood-baseline", action="store_true",

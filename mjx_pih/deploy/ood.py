@@ -33,7 +33,7 @@ def posterior(mean, variance, mask=None):
 
 
 def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mask=None,
-                      sample_mask=None):
+                      sample_mask=None, alpha_2: float | None = None):
     """L_OOD of one round and its gradient with respect to every (kernel, bias).
 
     Args:
@@ -43,6 +43,8 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
       anchor_mean: (latent,) μᵢ, held fixed.
       mask: optional (L,) weights in {0, 1} of the context.
       sample_mask: optional (N,) weights of the samples; defaults to ``mask``.
+      alpha_2: the width term's weight, instead of ``config.alpha_2`` (a round's
+        ``OODConfig.alpha_2_at``).
     Returns:
       (loss, grads as [(d kernel, d bias), ...], (posterior mean, posterior variance)).
     """
@@ -74,6 +76,7 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
     diff = z - mu
     log_p = -0.5 * np.sum(diff**2 / var + np.log(2 * np.pi * var), axis=-1)
     anchor = np.asarray(anchor_mean, np.float64)
+    alpha_2 = config.alpha_2 if alpha_2 is None else float(alpha_2)
     # prob(zₙ) and d(first term) / d log pₙ, per OODConfig.prob_form
     if config.prob_form == "density":
         prob = np.exp(log_p)
@@ -87,13 +90,13 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
         shifted = ws * np.exp(log_p - top)
         prob = shifted / max(np.sum(shifted), 1e-30)
         g_logp = -config.alpha_1 * prob * (ws * m - np.sum(ws * prob * m))
-    loss = (-config.alpha_1 * np.sum(ws * prob * m) + config.alpha_2 * np.sum(1.0 / var)
+    loss = (-config.alpha_1 * np.sum(ws * prob * m) + alpha_2 * np.sum(1.0 / var)
             + config.alpha_3 * np.sum((mu - anchor) ** 2))
 
     # Backward: loss → (μ, σ²) → (Σ precision, Σ mean·precision) → factors → MLP.
     g_mu = (g_logp[:, None] * diff / var).sum(0) + 2 * config.alpha_3 * (mu - anchor)
     g_var = ((g_logp[:, None] * 0.5 * (diff**2 / var**2 - 1.0 / var)).sum(0)
-             - config.alpha_2 / var**2)
+             - alpha_2 / var**2)
     g_total = np.where(has_data, -g_var * var**2 - g_mu * mu * var, 0.0)
     g_weighted = np.where(has_data, g_mu * var, 0.0)  # d loss / d Σ mean·precision
     g_mean_n = g_weighted * precision
@@ -133,13 +136,15 @@ class Adam:
 
 
 def round_update(layers, adam: Adam, context, z, m, anchor_mean, config: OODConfig,
-                 mask=None, sample_mask=None, next_context=None, next_mask=None):
-    """``config.grad_steps`` Adam steps on L_OOD; returns (layers, posterior over
-    ``next_context`` (default: ``context``), last loss)."""
+                 mask=None, sample_mask=None, next_context=None, next_mask=None,
+                 round_index: int = 0):
+    """``config.grad_steps`` Adam steps on L_OOD with round ``round_index``'s α₂; returns
+    (layers, posterior over ``next_context`` (default: ``context``), last loss)."""
     loss = np.nan
+    alpha_2 = config.alpha_2_at(round_index)
     for _ in range(config.grad_steps):
         loss, grads, _ = ood_loss_and_grad(layers, context, z, m, anchor_mean, config, mask,
-                                           sample_mask)
+                                           sample_mask, alpha_2)
         layers = adam.step(layers, grads)
     if next_context is None:
         next_context, next_mask = context, mask
@@ -229,7 +234,7 @@ class OODAdapter:
             self._sampled = self._sampled if mode == "explored" else (ctx, mask)
             self.layers, (self.mean, self.variance), loss = round_update(
                 self.layers, self.adam, loss_ctx[0], z, m_all, self.mean, self.config,
-                loss_ctx[1], mask, *self._sampled)
+                loss_ctx[1], mask, *self._sampled, round_index=len(self.losses))
             self.mean_path.append(self.mean.copy())
             self.losses.append(float(loss))
             self.updates += 1

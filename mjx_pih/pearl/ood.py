@@ -11,7 +11,8 @@ were drawn from. The updated copy's posterior over those N transitions is the ne
 Measured deviations, named in OODConfig (docs/decisions.md): ``posterior_context`` infers
 L_OOD's posterior from the context the zₙ's posterior came from (at a round's first step
 prob(zₙ) is then their sampling density) or always from the exploration episode, and
-``prob_form`` puts the log-density or the self-normalised density in the first term.
+``prob_form`` puts the log-density or the self-normalised density in the first term;
+``alpha_2_decay`` lowers the width term's weight round by round.
 A trial stops at its first success (its encoder and posterior freeze; later successes do not
 count). Tasks × trials run as one ``lax.scan`` over rounds with the encoder copies and their
 Adam states batched, so one compile serves any task set of the same size.
@@ -46,6 +47,7 @@ __all__ = [
     "ood_loss",
     "optimizer",
     "round_update",
+    "round_weights",
     "success_curve",
     "total_steps",
     "weights_of",
@@ -69,6 +71,7 @@ class OODWeights(NamedTuple):
     alpha_1: jax.Array
     alpha_2: jax.Array
     alpha_3: jax.Array
+    alpha_2_decay: jax.Array
     learning_rate: jax.Array
     baseline: jax.Array
     prob_form: jax.Array  # index into PROB_FORMS
@@ -87,6 +90,12 @@ def weights_of(config: OODConfig) -> OODWeights:
              "posterior_context": _code(config, "posterior_context", POSTERIOR_CONTEXTS)}
     return OODWeights(*(jnp.float32(codes.get(f, getattr(config, f, None)))
                         for f in OODWeights._fields))
+
+
+def round_weights(weights: OODWeights, round_index) -> OODWeights:
+    """The weights of round ``round_index`` (may be traced): α₂ · decay^r
+    (``OODConfig.alpha_2_at``)."""
+    return weights._replace(alpha_2=weights.alpha_2 * weights.alpha_2_decay ** round_index)
 
 
 def optimizer(config: OODConfig | OODWeights) -> optax.GradientTransformation:
@@ -245,7 +254,7 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
     # Each trial its own encoder copy and Adam state.
     encoders = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), params["encoder"])
     opt_states = jax.vmap(optimizer(config).init)(encoders)
-    update = jax.vmap(functools.partial(round_update, encoder_apply, config, weights=weights))
+    weights = weights_of(config) if weights is None else weights
 
     def round_body(carry, inputs):
         state, encoders, opt_states, post, found, sampled, sampled_mask = carry
@@ -271,6 +280,8 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
         # the zₙ's posterior came from; the next posterior: the new ones but for "explored"
         loss_ctx, loss_mask = select(code == 0, (fresh, fresh_mask), (sampled, sampled_mask))
         next_ctx, next_mask = select(code == 2, (sampled, sampled_mask), (fresh, fresh_mask))
+        update = jax.vmap(functools.partial(round_update, encoder_apply, config,
+                                            weights=round_weights(weights, r)))
         new_encoders, new_opt, new_post, terms = update(
             encoders, opt_states, loss_ctx, z, m, post.mean, loss_mask,
             sample_mask=jnp.ones(z.shape[:2]), next_context=next_ctx, next_mask=next_mask)
