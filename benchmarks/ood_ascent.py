@@ -12,32 +12,32 @@ policy sends the peg as a function of z (a grid out to ``--reach-extent``, the p
 action, one episode with the hole out of the way): if no z carries the peg 30–40 mm out, the
 ascent cannot reach holes there either.
 
-GPU runs of record (the three run-of-record MP exports, the paper's 20 trials and 7 000
-steps), as two device commands of < 10 min each — the ascent with the paper's reading (the
-defaults) and the three best CPU candidates in one program (``--sweep``: self-normalised
-prob with a weaker anchor, over the round's or the exploration's context; docs/decisions.md,
-"OOD latent ascent: why the paper's reading does not move"), then the reach maps and plain
-adaptation:
+GPU runs of record (the three run-of-record MP exports, the paper's 20 trials; 4 050 steps,
+above the 3 500 goal at 40 mm, against the paper's 7 000), as two device commands of < 8 min
+each — the three best CPU candidates in one program (the flags' setting and ``--sweep``:
+self-normalised prob with a weak anchor and a wide posterior, α₂ = 3, or α₂ = 1 decaying
+0.9 a round, or α₂ = 1 over the exploration's context; docs/decisions.md, "OOD latent
+ascent: why the paper's reading does not move"), then the reach maps and plain adaptation:
 
   python -m benchmarks.ood_ascent \\
       benchmarks/results/record/exports/mp_paper_h100/seed0 \\
       benchmarks/results/record/exports/mp_paper_h100/seed1 \\
       benchmarks/results/record/exports/mp_paper_h100/seed2 \\
-      --trials 20 --per-radius 4 --ood-holes 8 --budget 7000 --methods ascent \\
-      --sweep 1,1e-3,0.01,1e-3,0,normalised,round 1,1e-3,0.1,1e-3,0,normalised,round \\
-              1,1e-3,0.01,1e-3,0,normalised,explored \\
+      --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods ascent \\
+      --prob-form normalised --alphas 1 3 0.01 --lr 1e-3 \\
+      --sweep 1,1,0.01,1e-3,0,normalised,round,0.9 1,1,0.01,1e-3,0,normalised,explored \\
       --out benchmarks/results/ood_ascent_h100.json --plot benchmarks/results/ood_ascent_h100
   python -m benchmarks.ood_ascent <the same three exports> \\
-      --trials 20 --per-radius 4 --ood-holes 8 --budget 7000 --methods plain \\
-      --reach --reach-extent 30 --reach-grid 41 \\
+      --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods plain \\
+      --reach --reach-extent 40 --reach-grid 33 \\
       --out benchmarks/results/ood_ascent_plain_h100.json
 
 All exports (alike: one env, one network shape) run as one batch: the ascent of every
 export, setting, hole and trial is one program, plain adaptation another — on a GPU the env
 step's latency (~35–50 ms per batched step at 1–4 k envs, env_throughput_h100_5d62a98.json),
-not the batch, bounds them, so 7 000 steps take ≥ 4–6 min whatever the batch. ``--max-s`` is
-checked between programs (reach maps, ascent, plain adaptation); the JSON is written after
-each, marked ``partial`` until the end.
+not the batch, bounds them, so 7 000 steps take ≥ 4–6 min whatever the batch (4 050:
+≥ 2.5–3.5 min). ``--max-s`` is checked between programs (reach maps, ascent, plain
+adaptation); the JSON is written after each, marked ``partial`` until the end.
 """
 
 from __future__ import annotations

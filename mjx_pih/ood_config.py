@@ -51,7 +51,9 @@ class OODConfig:
     """α₁: weight of −Σₙ prob(zₙ)·mₙ, which pulls the posterior towards z of high m."""
     alpha_2: float = 1e-3
     """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore (with the
-    density the first term also scales as 1/σ²: docs/decisions.md)."""
+    density the first term also scales as 1/σ²; with ``prob_form="normalised"`` α₂ = 1–3
+    holds σ at 1–3, which is what carries μ to 20–30 mm holes in a few rounds:
+    docs/decisions.md, "OOD latent ascent")."""
     alpha_2_decay: float = 1.0
     """α₂'s factor per round: round r (0 first) weighs the width term α₂ · decay^r, so a
     wide posterior explores early and may narrow onto the hole later (1: constant, the
