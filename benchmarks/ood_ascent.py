@@ -15,9 +15,9 @@ ascent cannot reach holes there either.
 GPU runs of record (the three run-of-record MP exports, the paper's 20 trials; 4 050 steps,
 above the 3 500 goal at 40 mm, against the paper's 7 000), as two device commands of < 8 min
 each — the three best CPU candidates in one program (the flags' setting and ``--sweep``:
-self-normalised prob with a weak anchor and a wide posterior, α₂ = 3, or α₂ = 1 decaying
-0.9 a round, or α₂ = 1 over the exploration's context; docs/decisions.md, "OOD latent
-ascent: why the paper's reading does not move"), then the reach maps and plain adaptation:
+self-normalised prob with a weak anchor and a wide posterior, α₂ = 3, α₂ = 1 decaying 0.9
+a round, α₂ = 1; docs/decisions.md, "OOD latent ascent: why the paper's reading does not
+move"), then the reach maps and plain adaptation:
 
   python -m benchmarks.ood_ascent \\
       benchmarks/results/record/exports/mp_paper_h100/seed0 \\
@@ -25,7 +25,7 @@ ascent: why the paper's reading does not move"), then the reach maps and plain a
       benchmarks/results/record/exports/mp_paper_h100/seed2 \\
       --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods ascent \\
       --prob-form normalised --alphas 1 3 0.01 --lr 1e-3 \\
-      --sweep 1,1,0.01,1e-3,0,normalised,round,0.9 1,1,0.01,1e-3,0,normalised,explored \\
+      --sweep 1,1,0.01,1e-3,0,normalised,round,0.9 1,1,0.01,1e-3,0,normalised,round \\
       --out benchmarks/results/ood_ascent_h100.json --plot benchmarks/results/ood_ascent_h100
   python -m benchmarks.ood_ascent <the same three exports> \\
       --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods plain \\
