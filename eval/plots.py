@@ -48,11 +48,59 @@ def variant_colour(label: str) -> str:
     return OTHER_COLOURS[zlib.crc32(str(label).encode()) % len(OTHER_COLOURS)]
 
 
-def success_figure(curves_by_agent: dict[str, dict], path: str) -> str:
-    """Success rate vs cumulative adaptation steps: one panel per (mode, task set)."""
+def success_figure(curves_by_agent: dict[str, dict], path: str,
+                   baselines: dict[str, dict] | None = None) -> str:
+    """Success rate vs cumulative adaptation steps: one panel per (mode, task set).
+
+    Args:
+      curves_by_agent: {label: adaptation curves (``mjx_pih.evaluation``'s JSON)}.
+      path: the PNG to write.
+      baselines: optional {label: baseline}, drawn dashed in the label's colour; see
+        ``success_axes``.
+
+    Returns:
+      ``path``.
+    """
+    return _save(success_axes(curves_by_agent, baselines), path)
+
+
+BASELINE_LEVEL = 0.9
+"""The success level at which a training-steps baseline (SAC from scratch) is annotated."""
+
+
+def success_axes(curves_by_agent: dict[str, dict], baselines: dict[str, dict] | None = None):
+    """The success figure, not yet saved: one panel per (mode, task set).
+
+    A baseline is ``{"x": X, "sets": {task set: data}}`` and is drawn on every mode's panel of
+    each task set it names; naming a task set the figure has no panel for is a ValueError.
+    ``X`` says what its steps count:
+
+    - ``"episode_steps"``: data is the success rate after each env step of one episode from
+      the start (the spiral search), so it shares the adaptation-steps axis: a dashed line.
+    - ``"training_env_steps"``: data is ``{"env_steps": [[...] per task], "success": [[...]
+      per task]}``, the success after each stretch of training from scratch (SAC). Its steps
+      are training steps, not adaptation steps, so no curve: a note of the mean env steps to
+      ``BASELINE_LEVEL`` over the tasks that reached it.
+
+    Args:
+      curves_by_agent: {label: adaptation curves (``mjx_pih.evaluation``'s JSON)}.
+      baselines: optional {label: baseline} as above.
+
+    Returns:
+      The matplotlib figure.
+    """
+    baselines = baselines or {}
     first = next(iter(curves_by_agent.values()))
     sets = list(first["sets"])
     modes = [m for m in ("trajectory", "single") if m in first["sets"][sets[0]]]
+    for label, baseline in baselines.items():
+        if baseline.get("x") not in ("episode_steps", "training_env_steps"):
+            raise ValueError(f"baseline {label!r}: x {baseline.get('x')!r}, expected "
+                             "'episode_steps' or 'training_env_steps'")
+        missing = sorted(set(baseline.get("sets", {})) - set(sets))
+        if missing:
+            raise ValueError(f"baseline {label!r}: task sets {missing} have no panel; "
+                             f"the figure's sets are {sets}")
     fig, axes = plt.subplots(len(modes), len(sets), figsize=(4 * len(sets), 3 * len(modes)),
                              squeeze=False)
     for i, mode in enumerate(modes):
@@ -68,14 +116,45 @@ def success_figure(curves_by_agent: dict[str, dict], path: str) -> str:
                 ax.plot(steps, 100 * mean, label=agent, color=colour)
                 ax.fill_between(steps, 100 * (mean - std), 100 * (mean + std), alpha=0.2,
                                 color=colour)
+            notes = [_draw_baseline(ax, label, baseline["x"], baseline["sets"][name])
+                     for label, baseline in baselines.items() if name in baseline["sets"]]
+            for k, note in enumerate(n for n in notes if n):
+                ax.text(0.98, 0.04 + 0.09 * k, note[0], transform=ax.transAxes, ha="right",
+                        fontsize=7, color=note[1])
             ax.set_title(f"{name} tasks, {MODE_LABELS[mode]}")
             ax.set_xlabel("cumulative adaptation steps")
             ax.set_ylabel("success rate [%]")
             ax.set_ylim(-2, 102)
             ax.grid(alpha=0.3)
-    axes[0][0].legend()
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def _draw_baseline(ax, label, x, data):
+    """Draw one baseline on a panel; returns (note, colour) for a training-steps one."""
+    colour = variant_colour(label)
+    if x == "episode_steps":
+        success = np.asarray(data, float)
+        ax.plot(np.arange(1, success.size + 1), 100 * success, ls="--", color=colour,
+                label=f"{label} (one episode)")
+        return None
+    # Per task, the env steps of the first evaluation at or above the level.
+    reached = [env[hits[0]] for env, s in zip(data["env_steps"], data["success"])
+               if (hits := np.nonzero(np.asarray(s) >= BASELINE_LEVEL)[0]).size]
+    def pct(x):
+        return f"{100 * x:.0f} %"
+
+    level = pct(BASELINE_LEVEL)
+    if reached:
+        note = (f"{label} from scratch reaches {level} after {np.mean(reached):,.0f} "
+                f"training env steps ({len(reached)}/{len(data['success'])} tasks)")
+    else:
+        most = max(max(s) for s in data["success"]) if data["success"] else 0.0
+        seen = max((max(e) for e in data["env_steps"] if e), default=0)
+        note = (f"{label} from scratch: below {level} (best {pct(most)}) "
+                f"after {seen:,} training env steps")
+    return note, colour
 
 
 TRAINING_COLUMNS = ("train_return", "test_return", "train_success", "test_success")
