@@ -4,8 +4,11 @@ One setting per call (``--setting position`` or ``orientation``); merge settings
 ``--merge``. For each variant: meta-train all seeds in one compile (``vmap``), then adaptation
 curves (both modes) on the training, in-distribution test and OOD task sets. SAC from scratch
 (m as reward, the paper's baseline) trains on each of ``--sac-tasks`` test tasks and records
-success against its own env steps. Writes ``compare_<setting>.json``, figures, and prints the
-claims table with the measured value beside each claim.
+success against its own env steps. The blind spiral search (``mjx_pih.scripted``, pitch
+``--spiral-pitch``, 0 skips it) runs one episode of ``--adapt-steps`` steps per task of every
+task set, a floor beside the curves; SAC and the spiral are the success figure's baselines.
+Writes ``compare_<setting>.json``, figures, and prints the claims table with the measured value
+beside each claim.
 
 With ``--eval-every N`` the runs also take the paper's test every N iterations (trajectory-
 based adaptation, 10 trials × 10 trajectories per training task, average return) and keep
@@ -61,6 +64,7 @@ from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import MODES, adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
 from mjx_pih.pearl.context import variant_code
+from mjx_pih.scripted import spiral_search
 
 
 class TrainRun(NamedTuple):
@@ -203,6 +207,33 @@ def sac_curve(env, base, task, iterations, trials, key, reward="m"):
                    evaluator=evaluator, options=loop.LoopOptions(eval_every=1, progress=False),
                    shard_tasks=False)
     return [int(r["env_steps"]) for r in run.rows], [r["success"] for r in run.rows]
+
+
+def spiral_curves(env, task_sets, steps, pitch_mm, key) -> dict:
+    """The spiral search's success after each of the first ``steps`` env steps of one episode
+    per task: {task set: curve}, all sets in one jitted rollout."""
+    names = list(task_sets)
+    arrays = [np.asarray(task_sets[n], np.float32) for n in names]
+    bounds = np.cumsum([0] + [len(a) for a in arrays])
+    stats = jax.jit(lambda t, k: spiral_search(env, t, k, pitch_mm))(
+        jnp.asarray(np.concatenate(arrays)), key)
+    first, done = np.asarray(stats.steps_to_success), np.asarray(stats.success) > 0
+    within = np.arange(1, min(steps, env.config.episode_length) + 1)
+    solved = done[:, None] & (first[:, None] <= within[None])
+    return {n: solved[a:b].mean(0).tolist() for n, a, b in zip(names, bounds[:-1], bounds[1:])}
+
+
+def figure_baselines(setting: dict) -> dict:
+    """The success figure's baselines a setting has: the spiral search (one episode's steps)
+    and SAC from scratch per reward (training env steps, on the test tasks)."""
+    baselines = {}
+    if "spiral" in setting:
+        baselines["spiral"] = {"x": "episode_steps", "sets": setting["spiral"]["sets"]}
+    for key, suffix in SAC_REWARDS.values():
+        if setting.get(key):
+            baselines[f"SAC{suffix}"] = {"x": "training_env_steps",
+                                         "sets": {"test": setting[key]}}
+    return baselines
 
 
 INSTANCES = (("final", "curves"), ("best", "curves_best"))
@@ -348,6 +379,9 @@ def main(argv=None) -> int:
     parser.add_argument("--sac-iterations", type=int, default=30)
     parser.add_argument("--sac-reward", nargs="+", choices=sorted(SAC_REWARDS), default=["m"],
                         help="SAC from scratch's reward: m (the paper's baseline), r, or both")
+    parser.add_argument("--spiral-pitch", type=float, default=1.0,
+                        help="the spiral search baseline's pitch in mm (position setting; "
+                             "0: skip it)")
     parser.add_argument("--max-train-s", type=float, default=None,
                         help="stop each training after this many training seconds (the "
                              "iterations' own time: compile and paper tests excluded)")
@@ -401,7 +435,7 @@ def main(argv=None) -> int:
                                  "the files before it; merge only one env's results")
                 for key in MERGED:  # per variant: the parts' variants side by side
                     into[key].update(setting.get(key, {}))
-                for key, _ in SAC_REWARDS.values():
+                for key in [k for k, _ in SAC_REWARDS.values()] + ["spiral"]:
                     if key in setting:
                         into[key] = setting[key]
         merged = {**parts[0], "settings": settings, "merged_from": files,
@@ -416,7 +450,7 @@ def main(argv=None) -> int:
         for name, setting in settings.items():  # every variant of a setting in one figure
             if setting["curves"]:
                 path = os.path.join(args.out_dir, f"success_{name}_merged.png")
-                plots.success_figure(setting["curves"], path)
+                plots.success_figure(setting["curves"], path, figure_baselines(setting))
                 print(f"wrote {path}")
         return 0
 
@@ -446,7 +480,7 @@ def main(argv=None) -> int:
         base = overrides.apply(preset(args.preset, **fields), args.set)
     except ValueError as err:
         parser.error(str(err))
-    check_at_least(parser, args, 0, "eval_every", "sac_tasks")
+    check_at_least(parser, args, 0, "eval_every", "sac_tasks", "spiral_pitch")
     check_at_least(parser, args, 1, "seeds", "adapt_steps", "trials", "test_tasks", "ood_tasks",
                    "sac_iterations", "paper_trials", "paper_trajectories")
     points = None
@@ -627,6 +661,20 @@ def main(argv=None) -> int:
                     f"({time.perf_counter() - t0:.0f} s)")
             setting[SAC_REWARDS[reward][0]] = {"env_steps": [r[0] for r in runs],
                                                "success": [r[1] for r in runs]}
+    if args.spiral_pitch and args.setting == "position":
+        t0 = time.perf_counter()
+        # One episode as long as the adaptation budget, so both spend the same env steps
+        # (the spiral does not reset; adaptation may span several episodes).
+        spiral_env = PegInHoleEnv(dataclasses.replace(env_config,
+                                                      episode_length=args.adapt_steps))
+        setting["spiral"] = {
+            "pitch_mm": args.spiral_pitch, "episode_steps": args.adapt_steps,
+            "sets": spiral_curves(spiral_env, task_sets, args.adapt_steps, args.spiral_pitch,
+                                  jax.random.PRNGKey(base.seed))}
+        setting["spiral"]["wall_clock_s"] = time.perf_counter() - t0  # the compile included
+        log("  spiral search: " + ", ".join(f"{n} {c[-1]:.0%} within {len(c)} steps"
+                                            for n, c in setting["spiral"]["sets"].items())
+            + f" ({setting['spiral']['wall_clock_s']:.0f} s)")
     result = record(complete=True)
     if result["claims"]:  # a sweep's points are in its own table, above
         print_claims(result["claims"])
@@ -635,7 +683,8 @@ def main(argv=None) -> int:
 
     if setting["curves"]:
         plots.success_figure(setting["curves"],
-                             os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"))
+                             os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"),
+                             figure_baselines(setting))
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
                              os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)

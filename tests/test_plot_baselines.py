@@ -74,3 +74,71 @@ def test_sac_below_level_says_so():
 def test_bad_baseline_is_an_error(baseline, match):
     with pytest.raises(ValueError, match=match):
         plots.success_axes({"MP": _curves()}, {"spiral": baseline})
+
+
+def test_compare_variants_passes_its_spiral_and_sac_results():
+    from benchmarks.compare_variants import figure_baselines
+
+    sac = {"env_steps": [[1000, 2000]], "success": [[0.5, 1.0]]}
+    setting = {"spiral": {"pitch_mm": 1.0, "sets": {"test": [0.1, 0.3], "OOD": [0.0, 0.1]}},
+               "sac": sac, "sac_r": sac}
+    baselines = figure_baselines(setting)
+    assert set(baselines) == {"spiral", "SAC", "SAC (reward r)"}
+    assert baselines["SAC"] == {"x": "training_env_steps", "sets": {"test": sac}}
+    fig = plots.success_axes({"MP": _curves()}, baselines)
+    try:
+        test_panel = next(ax for ax in fig.axes if ax.get_title().startswith("test"))
+        colours = {mcolors.to_hex(t.get_color()) for t in test_panel.texts}
+        assert colours == {mcolors.to_hex(plots.VARIANT_COLOURS["SAC"])}
+        assert len(test_panel.texts) == 2
+    finally:
+        plt.close(fig)
+    assert figure_baselines({}) == {}
+
+
+@pytest.mark.slow
+def test_spiral_curves_per_task_set():
+    """One rollout for all sets; each set's curve is cumulative over one episode's steps."""
+    import dataclasses
+
+    import jax
+
+    from benchmarks.compare_variants import spiral_curves
+    from mjx_pih import tasks as tasks_lib
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.env_config import EnvConfig
+
+    config = dataclasses.replace(EnvConfig(), episode_length=40)
+    env = PegInHoleEnv(config)
+    sets = {"test": tasks_lib.test_tasks(config, 3, 0), "OOD": tasks_lib.ood_tasks(config, 2, 0)}
+    curves = spiral_curves(env, sets, 60, 1.0, jax.random.PRNGKey(0))
+    assert set(curves) == {"test", "OOD"}
+    for curve in curves.values():
+        curve = np.asarray(curve)
+        assert curve.size == 40  # the episode, not the longer adaptation axis
+        assert np.all(np.diff(curve) >= 0) and 0 <= curve.min() and curve.max() <= 1
+    # 40 steps of 1 mm along a 1 mm pitch spiral end ~3.6 mm out: short of any OOD hole (>= 5 mm).
+    assert curves["OOD"][-1] == 0.0
+    assert spiral_curves(env, sets, 10, 1.0, jax.random.PRNGKey(0))["test"] == \
+        curves["test"][:10]
+
+
+def test_merge_keeps_the_spiral_for_the_merged_figure(tmp_path):
+    import json
+
+    from benchmarks import compare_variants
+
+    paths = []
+    for variant in ("MP", "OP"):
+        setting = {"adapt_steps": 5, "curves": {variant: _curves()}, "timing_s": {variant: {}}}
+        if variant == "OP":  # the later part: merge must carry it over the first's
+            setting["spiral"] = {"pitch_mm": 1.0, "sets": {"test": [0.1, 0.4]}}
+        paths.append(str(tmp_path / f"compare_position_{variant}.json"))
+        with open(paths[-1], "w") as f:
+            json.dump({"device": "cpu", "settings": {"position": setting}}, f)
+    out = tmp_path / "merged"
+    assert compare_variants.main(["--merge", *paths, "--out-dir", str(out)]) == 0
+    with open(out / "compare_merged.json") as f:
+        merged = json.load(f)["settings"]["position"]
+    assert merged["spiral"]["sets"] == {"test": [0.1, 0.4]}
+    assert (out / "success_position_merged.png").stat().st_size > 0
