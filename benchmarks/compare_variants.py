@@ -681,10 +681,14 @@ def main(argv=None) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
     from eval import plots
 
+    baselines = figure_baselines(setting)
+    if baselines:  # for mjx-pih-eval --baselines: the same baselines beside other runs
+        write_result(os.path.join(args.out_dir, f"baselines_{args.setting}{args.tag}.json"),
+                     baselines)
     if setting["curves"]:
         plots.success_figure(setting["curves"],
                              os.path.join(args.out_dir, f"success_{args.setting}{args.tag}.png"),
-                             figure_baselines(setting))
+                             baselines)
     plots.task_layout_figure({k: np.asarray(v)[:, :2] * 1e3 for k, v in task_sets.items()},
                              os.path.join(args.out_dir, f"tasks_{args.setting}{args.tag}.png"),
                              env_config.train_offset_mm)

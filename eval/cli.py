@@ -14,6 +14,7 @@ import sys
 MAX_STEPS = 100_000
 MAX_TRIALS = 10_000
 MAX_TASKS = 10_000
+TASK_SETS = ("training", "test", "OOD")  # the task sets evaluated, each a figure panel
 
 
 def parse_args(argv=None):
@@ -37,7 +38,22 @@ def parse_args(argv=None):
     parser.add_argument("--best", action="store_true",
                         help="evaluate each run's best snapshot (highest training-task success) "
                              "instead of its latest checkpoint")
+    parser.add_argument("--baselines", default=None, metavar="FILE",
+                        help="baselines for the success figure: a JSON {label: baseline} as "
+                             "benchmarks/compare_variants writes (baselines_<setting>.json)")
     args = parser.parse_args(argv)
+    args.baseline_curves = None
+    if args.baselines is not None:
+        import json
+
+        from eval.plots import check_baselines
+
+        try:
+            with open(args.baselines) as f:
+                args.baseline_curves = json.load(f)
+            check_baselines(args.baseline_curves, TASK_SETS)
+        except (OSError, ValueError) as err:
+            parser.error(f"--baselines: {err}")
     problem = output_dir_problem(args.out, args.force, "curves.json")
     if problem:
         parser.error(f"--out: {problem}")
@@ -81,17 +97,18 @@ def main(argv=None) -> int:
         return 2
     trainer = restored[0][0]
     params = jax.tree.map(lambda *xs: np.stack(xs), *[state.params for _, state in restored])
-    task_sets = {
-        "training": pearl.training_tasks(env_config),
-        "test": tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),
-        "OOD": tasks_lib.ood_tasks(env_config, args.ood_tasks, pearl.seed),
-    }
+    task_sets = dict(zip(TASK_SETS, (
+        pearl.training_tasks(env_config),
+        tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),
+        tasks_lib.ood_tasks(env_config, args.ood_tasks, pearl.seed),
+    )))
     curves = adaptation_curves(trainer, params, task_sets, args.steps, args.trials,
                                jax.random.PRNGKey(0))
     os.makedirs(args.out, exist_ok=True)
     save_curves(os.path.join(args.out, "curves.json"), curves)
     label = pearl.variant
-    plots.success_figure({label: curves}, os.path.join(args.out, "success.png"))
+    plots.success_figure({label: curves}, os.path.join(args.out, "success.png"),
+                         args.baseline_curves)
     plots.training_figure({f"{label} s{i}": metrics_table(run)
                            for i, run in enumerate(args.run_dir)},
                           os.path.join(args.out, "training.png"))

@@ -93,14 +93,7 @@ def success_axes(curves_by_agent: dict[str, dict], baselines: dict[str, dict] | 
     first = next(iter(curves_by_agent.values()))
     sets = list(first["sets"])
     modes = [m for m in ("trajectory", "single") if m in first["sets"][sets[0]]]
-    for label, baseline in baselines.items():
-        if baseline.get("x") not in ("episode_steps", "training_env_steps"):
-            raise ValueError(f"baseline {label!r}: x {baseline.get('x')!r}, expected "
-                             "'episode_steps' or 'training_env_steps'")
-        missing = sorted(set(baseline.get("sets", {})) - set(sets))
-        if missing:
-            raise ValueError(f"baseline {label!r}: task sets {missing} have no panel; "
-                             f"the figure's sets are {sets}")
+    check_baselines(baselines, sets)
     fig, axes = plt.subplots(len(modes), len(sets), figsize=(4 * len(sets), 3 * len(modes)),
                              squeeze=False)
     for i, mode in enumerate(modes):
@@ -129,6 +122,25 @@ def success_axes(curves_by_agent: dict[str, dict], baselines: dict[str, dict] | 
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def check_baselines(baselines, sets) -> None:
+    """Raise ValueError unless ``baselines`` is {label: baseline} as ``success_axes`` takes,
+    each naming only task sets among ``sets``."""
+    # ValueError, not TypeError: a baselines JSON file of the wrong shape is bad input.
+    if not isinstance(baselines, dict):
+        raise ValueError(  # noqa: TRY004
+            f"baselines must be a dict label -> baseline, got {type(baselines).__name__}")
+    for label, baseline in baselines.items():
+        if not isinstance(baseline, dict) or not isinstance(baseline.get("sets"), dict):
+            raise ValueError(f"baseline {label!r} lacks its 'sets' dict")  # noqa: TRY004
+        if baseline.get("x") not in ("episode_steps", "training_env_steps"):
+            raise ValueError(f"baseline {label!r}: x {baseline.get('x')!r}, expected "
+                             "'episode_steps' or 'training_env_steps'")
+        missing = sorted(set(baseline["sets"]) - set(sets))
+        if missing:
+            raise ValueError(f"baseline {label!r}: task sets {missing} have no panel; "
+                             f"the figure's sets are {list(sets)}")
 
 
 def _draw_baseline(ax, label, x, data):

@@ -142,3 +142,20 @@ def test_merge_keeps_the_spiral_for_the_merged_figure(tmp_path):
         merged = json.load(f)["settings"]["position"]
     assert merged["spiral"]["sets"] == {"test": [0.1, 0.4]}
     assert (out / "success_position_merged.png").stat().st_size > 0
+
+
+def test_eval_cli_checks_its_baselines_file_before_work(tmp_path, capsys):
+    import json
+
+    from eval.cli import parse_args
+
+    good, bad = tmp_path / "good.json", tmp_path / "bad.json"
+    good.write_text(json.dumps(_baselines()))
+    bad.write_text(json.dumps({"spiral": {"x": "episode_steps", "sets": {"val": [0.5]}}}))
+    common = ["--run-dir", str(tmp_path / "no_run"), "--out", str(tmp_path / "out")]
+    for path, message in ((bad, "--baselines: baseline 'spiral': task sets ['val']"),
+                          (tmp_path / "absent.json", "--baselines: [Errno 2]"),
+                          (good, "--run-dir")):  # a good file passes on to the next check
+        with pytest.raises(SystemExit):
+            parse_args([*common, "--baselines", str(path)])
+        assert message in capsys.readouterr().err
