@@ -112,7 +112,8 @@ def success_axes(curves_by_agent: dict[str, dict], baselines: dict[str, dict] | 
             notes = [_draw_baseline(ax, label, baseline["x"], baseline["sets"][name])
                      for label, baseline in baselines.items() if name in baseline["sets"]]
             for k, note in enumerate(n for n in notes if n):
-                ax.text(0.98, 0.04 + 0.09 * k, note[0], transform=ax.transAxes, ha="right",
+                # Lower right, above the 0 % line, where the curves seldom are at the end.
+                ax.text(0.98, 0.08 + 0.14 * k, note[0], transform=ax.transAxes, ha="right",
                         fontsize=7, color=note[1])
             ax.set_title(f"{name} tasks, {MODE_LABELS[mode]}")
             ax.set_xlabel("cumulative adaptation steps")
@@ -159,12 +160,12 @@ def _draw_baseline(ax, label, x, data):
 
     level = pct(BASELINE_LEVEL)
     if reached:
-        note = (f"{label} from scratch reaches {level} after {np.mean(reached):,.0f} "
+        note = (f"{label} from scratch reaches {level}\nafter {np.mean(reached):,.0f} "
                 f"training env steps ({len(reached)}/{len(data['success'])} tasks)")
     else:
         most = max(max(s) for s in data["success"]) if data["success"] else 0.0
         seen = max((max(e) for e in data["env_steps"] if e), default=0)
-        note = (f"{label} from scratch: below {level} (best {pct(most)}) "
+        note = (f"{label} from scratch: below {level} (best {pct(most)})\n"
                 f"after {seen:,} training env steps")
     return note, colour
 

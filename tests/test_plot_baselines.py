@@ -61,7 +61,7 @@ def test_sac_below_level_says_so():
     fig = plots.success_axes({"MP": _curves()}, baselines)
     try:
         texts = [t.get_text() for ax in fig.axes for t in ax.texts]
-        note = "SAC from scratch: below 90 % (best 40 %) after 1,000 training env steps"
+        note = "SAC from scratch: below 90 % (best 40 %)\nafter 1,000 training env steps"
         assert texts == [note] * 2
     finally:
         plt.close(fig)
