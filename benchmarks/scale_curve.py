@@ -31,8 +31,6 @@ import sys
 import time
 
 POINT_PREFIX = "SCALE_POINT "
-# Contact slots per env given to MuJoCo Warp (as benchmarks.env_throughput).
-WARP_CONTACTS_PER_ENV = 32
 
 
 def _peak_bytes() -> int | None:
@@ -47,7 +45,7 @@ def measure_point(impl: str, envs: int, preset: str, env_steps: int, iterations:
     """One (implementation, envs) point: env speed, learner iteration, peak memory."""
     import jax
 
-    from benchmarks.env_throughput import measure_batch
+    from benchmarks.env_throughput import WARP_CONTACTS_PER_ENV, measure_batch
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.env_config import EnvConfig
     from mjx_pih.pearl import config as pearl_config
@@ -200,6 +198,7 @@ def parse_args(argv=None):
     parser.add_argument("--point", nargs=2, metavar=("IMPL", "ENVS"), help=argparse.SUPPRESS)
     parser.add_argument("--no-learner", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    from benchmarks.common import check_at_least
     from mjx_pih.env_config import MJX_IMPLS
     from mjx_pih.pearl import config as pearl_config
 
@@ -214,9 +213,7 @@ def parse_args(argv=None):
         if e <= 0 or e % tasks:
             parser.error(f"--envs {e}: must be a positive multiple of the {args.preset} "
                          f"preset's num_train_tasks={tasks}")
-    for name in ("env_steps", "iterations"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    check_at_least(parser, args, 1, "env_steps", "iterations")
     if args.grad_steps is not None and args.grad_steps < 1:
         parser.error("--grad-steps must be >= 1")
     return args
