@@ -11,16 +11,22 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+NOT_CODE = ("benchmarks/results", "*.md")  # edits here leave a run's code as committed
+
+
 def default_commit() -> str:
     """The commit a result names: $MJX_PIH_COMMIT (the device machine has no .git), else this
-    checkout's HEAD, with "+dirty" when tracked files differ from it; "unknown" outside git."""
+    checkout's HEAD, with "+dirty" when tracked files differ from it; "unknown" outside git.
+    Result files and Markdown do not count: a benchmark that writes into the record leaves
+    the code it ran as it was."""
     if os.environ.get("MJX_PIH_COMMIT"):
         return os.environ["MJX_PIH_COMMIT"]
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
                               capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=ROOT,
-                               check=False).returncode
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".",
+                                *(f":(exclude){p}" for p in NOT_CODE)],
+                               cwd=ROOT, check=False).returncode
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")

@@ -24,6 +24,32 @@ def test_commit_from_the_checkout(monkeypatch):
     assert re.fullmatch(re.escape(head) + r"(\+dirty)?", common.default_commit())
 
 
+def test_dirty_means_code_not_results(monkeypatch, tmp_path):
+    """A result file or a Markdown page written since HEAD leaves the commit clean; code
+    does not."""
+    monkeypatch.delenv("MJX_PIH_COMMIT", raising=False)
+    monkeypatch.setattr(provenance, "ROOT", str(tmp_path))
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                       cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    files = {"code.py": "x = 1\n", "README.md": "a\n", "benchmarks/results/r.json": "{}\n"}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "c")
+    head = common.default_commit()
+    assert not head.endswith("+dirty")
+    (tmp_path / "benchmarks/results/r.json").write_text('{"a": 1}\n')
+    (tmp_path / "README.md").write_text("b\n")
+    assert common.default_commit() == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert common.default_commit() == head + "+dirty"
+
+
 def test_commit_outside_git_is_unknown(monkeypatch, tmp_path):
     monkeypatch.delenv("MJX_PIH_COMMIT", raising=False)
     monkeypatch.setattr(provenance, "ROOT", str(tmp_path))  # a folder outside any git checkout
