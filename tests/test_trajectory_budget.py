@@ -1,0 +1,37 @@
+"""trajectory_budget: success within k trajectories, its bad-input errors and one small run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.trajectory_budget import main, within_trajectories
+
+
+def test_within_trajectories_by_hand():
+    # 50-step episodes; steps + 1 = 151 is "never" for 3 trajectories
+    first = np.array([1, 50, 51, 100, 101, 151])
+    assert within_trajectories(first, 50, 3) == [2 / 6, 4 / 6, 5 / 6]
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(SystemExit):  # not an export directory
+        main([str(tmp_path), "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--trajectories", "0", "--out", str(tmp_path / "x.json")])
+
+
+@pytest.mark.slow
+def test_small_run(camera_export, tmp_path):
+    out = tmp_path / "budget.json"
+    main([camera_export, "--trajectories", "2", "--trials", "2", "--test-tasks", "1",
+          "--out", str(out), "--plot", str(tmp_path / "budget.png")])
+    agent = json.loads(out.read_text())["agents"][0]
+    assert agent["steps"] == 2 * agent["episode_length"]
+    for mode in ("single", "trajectory"):
+        curve = agent["modes"][mode]["test"]["within_trajectories"]
+        assert len(curve) == 2 and curve[0] <= curve[1]  # a success stays one
+        assert agent["modes"][mode]["test"]["trials"] == 2
+        train = agent["modes"][mode]["train"]
+        assert train["trials"] == 2 * train["tasks"]
+    assert (tmp_path / "budget.png").is_file()
