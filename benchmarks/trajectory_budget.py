@@ -6,7 +6,8 @@ adaptation trajectories per trial. This measures, on the export's training tasks
 fresh test tasks, ``--trials`` trials each (``pearl.adaptation.adapt``, one batched rollout
 per mode), success within k trajectories for k = 1..``--trajectories`` (a failed trajectory
 runs the full episode, so k trajectories are k · episode length steps), beside
-single-transition adaptation over the same steps; and each mode's last posterior σ.
+single-transition adaptation over the same steps (``--modes``); and each mode's last
+posterior σ. On a CPU, a subset (``--train-tasks``, ``--trials``) keeps it to minutes.
 
   python -m benchmarks.trajectory_budget benchmarks/results/record/exports/mp_paper_h100/seed{0,1,2} \\
       --out benchmarks/results/record/comparison/trajectory_budget.json \\
@@ -39,20 +40,21 @@ def within_trajectories(first_success: np.ndarray, episode_length: int,
             for k in range(1, trajectories + 1)]
 
 
-def measure(export: str, loaded: tuple, test_tasks: int, trials: int, trajectories: int,
-            key: jax.Array) -> dict:
-    """Both modes on the export's training tasks and ``test_tasks`` fresh ones."""
+def measure(export: str, loaded: tuple, train_tasks: int | None, test_tasks: int, trials: int,
+            trajectories: int, modes: list[str], key: jax.Array) -> dict:
+    """``modes`` on the first ``train_tasks`` of the export's training tasks (None: all) and
+    ``test_tasks`` fresh ones."""
     params, pearl, env_config = loaded
     env = PegInHoleEnv(env_config)
     trainer = make_trainer(env, pearl, pearl.training_tasks(env_config))
-    sets = {"train": np.asarray(pearl.training_tasks(env_config)),
+    sets = {"train": np.asarray(pearl.training_tasks(env_config))[:train_tasks],
             "test": np.asarray(tasks_lib.test_tasks(env_config, test_tasks, pearl.seed))}
     episode_length = env_config.episode_length
     steps = trajectories * episode_length
     tasks = jnp.asarray(np.concatenate(list(sets.values())), jnp.float32)
     out = {"export": export, "variant": pearl.variant, "episode_length": episode_length,
            "steps": steps, "modes": {}}
-    for mode in MODES:
+    for mode in modes:
         key, k = jax.random.split(key)
         start = time.perf_counter()
         result = jax.block_until_ready(jax.jit(
@@ -84,6 +86,8 @@ def plot(result: dict, path: str) -> None:
         for agent in result["agents"]:
             label = os.path.basename(agent["export"].rstrip("/"))
             for mode, style in (("trajectory", "o-"), ("single", "s--")):
+                if mode not in agent["modes"]:
+                    continue
                 curve = agent["modes"][mode][name]["within_trajectories"]
                 ax.plot(range(1, len(curve) + 1), [100 * c for c in curve], style, ms=3,
                         label=f"{label}, {mode}")
@@ -105,13 +109,18 @@ def main(argv=None) -> None:
     parser.add_argument("exports", nargs="+", help="export directories (mjx-pih-export)")
     parser.add_argument("--trajectories", type=int, default=10)
     parser.add_argument("--trials", type=int, default=10, help="trials per task")
+    parser.add_argument("--train-tasks", type=int, default=None,
+                        help="the first N of the export's training tasks (default: all)")
     parser.add_argument("--test-tasks", type=int, default=16)
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", required=True)
     parser.add_argument("--plot")
     args = parser.parse_args(argv)
     check_at_least(parser, args, 1, "trajectories", "trials", "test_tasks")
+    if args.train_tasks is not None:
+        check_at_least(parser, args, 1, "train_tasks")
     for export in args.exports:
         if not os.path.isfile(os.path.join(export, "manifest.json")):
             parser.error(f"{export} is not an export directory (no manifest.json)")
@@ -124,8 +133,8 @@ def main(argv=None) -> None:
     key = jax.random.PRNGKey(args.seed)
     for export, agent_loaded in loaded:
         key, k = jax.random.split(key)
-        agent = measure(export, agent_loaded, args.test_tasks, args.trials,
-                        args.trajectories, k)
+        agent = measure(export, agent_loaded, args.train_tasks, args.test_tasks, args.trials,
+                        args.trajectories, args.modes, k)
         result["agents"].append(agent)
         for mode, sets in agent["modes"].items():
             line = "; ".join(

@@ -19,19 +19,23 @@ def test_bad_inputs(tmp_path):
         main([str(tmp_path), "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--trajectories", "0", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--train-tasks", "0", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--modes", "both", "--out", str(tmp_path / "x.json")])
 
 
 @pytest.mark.slow
 def test_small_run(camera_export, tmp_path):
     out = tmp_path / "budget.json"
     main([camera_export, "--trajectories", "2", "--trials", "2", "--test-tasks", "1",
-          "--out", str(out), "--plot", str(tmp_path / "budget.png")])
+          "--train-tasks", "1", "--out", str(out), "--plot", str(tmp_path / "budget.png")])
     agent = json.loads(out.read_text())["agents"][0]
     assert agent["steps"] == 2 * agent["episode_length"]
     for mode in ("single", "trajectory"):
         curve = agent["modes"][mode]["test"]["within_trajectories"]
         assert len(curve) == 2 and curve[0] <= curve[1]  # a success stays one
         assert agent["modes"][mode]["test"]["trials"] == 2
-        train = agent["modes"][mode]["train"]
-        assert train["trials"] == 2 * train["tasks"]
+        assert agent["modes"][mode]["train"] == {**agent["modes"][mode]["train"],
+                                                 "tasks": 1, "trials": 2}
     assert (tmp_path / "budget.png").is_file()
