@@ -68,15 +68,27 @@ PATH_TRIALS = 2
 INSERT_TOL_MM = 0.1  # a peg pressed against a wall sits up to this far past the clearance  # posterior-mean paths stored per radius (first hole's first trials)
 
 
+def reach_config(config):
+    """The env config of the reach map: the hole out of one episode's reach, on a plate that
+    covers all of it. A task's plate spans the hole ± (max_offset + peg/2 + margin), so the
+    training config's corner hole (−max_offset, −max_offset) leaves 15 mm of plate past the
+    start on the + sides, and a peg driven further falls off the edge and stops against
+    it (ends piled up at y = 20 mm)."""
+    reach_mm = config.episode_length * config.max_step_mm  # farthest one episode can go
+    hole_mm = reach_mm + config.peg_size_mm + config.clearance_mm  # never under the peg
+    return dataclasses.replace(config, max_offset_mm=hole_mm + reach_mm), hole_mm
+
+
 def reach_map(trainer, params, extent: float, grid: int) -> dict:
     """Final and farthest peg xy [mm] of one episode per z on a ``grid`` × ``grid`` square.
 
-    The policy's mean action (no sampling noise), the hole put at the far corner
-    (−max_offset, −max_offset) so the peg does not drop into it on its way."""
-    env = trainer.env
+    The policy's mean action (no sampling noise), on the plate of ``reach_config``: the
+    hole beyond reach, so the peg neither drops into it nor off the plate on its way."""
+    config, hole_mm = reach_config(trainer.env.config)
+    env = PegInHoleEnv(config)
     axis = np.linspace(-extent, extent, grid)
     z = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
-    corner = -env.config.max_offset_mm * MM
+    corner = -hole_mm * MM
     task = jnp.asarray([corner, corner, 0.0], jnp.float32)
     scale = trainer.scales["obs"]
 

@@ -9,6 +9,7 @@ from benchmarks.ood_ascent import (
     hole_sets,
     main,
     parse_sweep,
+    reach_config,
     reach_of_holes,
 )
 from mjx_pih.env_config import EnvConfig
@@ -36,6 +37,36 @@ def test_curves_split_trials_by_set():
     assert out["a"]["success"] == 1.0 and out["a"]["steps_to_100"] == 1
     assert out["b"]["success"] == 0.25 and out["b"]["steps_to_100"] is None
     assert out["b"]["curve"] == [0.0, 0.25] and out["b"]["curve_steps"] == [50, 100]
+
+
+def _pressed_height_mm(config, hole_mm, xy_mm) -> float:
+    """Classic MuJoCo: the peg pressed down at ``xy_mm`` with the hole at the corner."""
+    import mujoco
+
+    from mjx_pih.scene import cpsh_model
+
+    model = cpsh_model(config)
+    data = mujoco.MjData(model)
+    data.mocap_pos[0] = [-hole_mm * 1e-3, -hole_mm * 1e-3, 0.0]
+    data.qpos[:3] = [xy_mm[0] * 1e-3, xy_mm[1] * 1e-3, 0.001]
+    data.ctrl[:3] = [xy_mm[0] * 1e-3, xy_mm[1] * 1e-3, -config.hole_depth_mm * 1e-3]
+    for _ in range(200):
+        mujoco.mj_step(model, data)
+    return data.qpos[2] * 1e3
+
+
+def test_reach_plate_holds_the_peg_wherever_an_episode_goes():
+    """The reach map's plate is under the peg at every point one episode can reach (the
+    training config's corner hole leaves the + sides 15 mm of plate: a peg there falls)."""
+    train = EnvConfig()
+    reach_mm = train.episode_length * train.max_step_mm
+    assert _pressed_height_mm(train, train.max_offset_mm, (20.0, 20.0)) < -1.0  # off the edge
+    config, hole_mm = reach_config(train)
+    for xy in ((reach_mm, reach_mm), (-reach_mm, reach_mm), (reach_mm, -reach_mm),
+               (-reach_mm, -reach_mm), (0.0, 0.0)):
+        assert abs(_pressed_height_mm(config, hole_mm, xy)) < 0.5, xy  # on the plate
+    # and the hole lies beyond reach: its nearest edge farther than a peg's half side
+    assert hole_mm - reach_mm > train.peg_size_mm / 2 + train.clearance_mm
 
 
 def test_reach_of_holes_is_the_nearest_final_position():
