@@ -3,11 +3,13 @@ the command named ``python -m <module>``)."""
 
 from __future__ import annotations
 
+import os
+
 from mjx_pih import provenance
 from mjx_pih.provenance import default_commit
 from mjx_pih.provenance import write_json as write_result
 
-__all__ = ["command_line", "default_commit", "run_header", "write_result"]
+__all__ = ["check_exports", "command_line", "default_commit", "run_header", "write_result"]
 
 
 def command_line(module: str, argv) -> str:
@@ -27,3 +29,11 @@ def check_at_least(parser, args, low, *names: str) -> None:
         value = getattr(args, name)
         if any(v < low for v in (value if isinstance(value, (list, tuple)) else [value])):
             parser.error(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
+
+
+def check_exports(parser, exports) -> None:
+    """``parser.error`` (one line, exit 2) for the first of ``exports`` that is not an export
+    directory (``mjx-pih-export``: a ``manifest.json`` in it), before anything is loaded."""
+    for export in exports:
+        if not os.path.isfile(os.path.join(export, "manifest.json")):
+            parser.error(f"{export} is not an export directory (no manifest.json)")

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 
@@ -52,7 +51,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import check_at_least, default_commit, run_header, write_result
+from benchmarks.common import (
+    check_at_least,
+    check_exports,
+    default_commit,
+    run_header,
+    write_result,
+)
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.evaluation import steps_to_reach
@@ -422,9 +427,8 @@ def main(argv=None) -> None:
     except ValueError as err:
         parser.error(str(err))
     loaded = []
+    check_exports(parser, args.exports)
     for export in args.exports:
-        if not os.path.isfile(os.path.join(export, "manifest.json")):
-            parser.error(f"{export} is not an export directory (no manifest.json)")
         loaded.append(load_export(export))
         env_config = loaded[-1][2]
         try:

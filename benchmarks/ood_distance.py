@@ -25,7 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import check_at_least, default_commit, run_header, write_result
+from benchmarks.common import (
+    check_at_least,
+    check_exports,
+    default_commit,
+    run_header,
+    write_result,
+)
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
@@ -120,9 +126,7 @@ def main(argv=None) -> None:
     check_at_least(parser, args, 1, "per_ring", "trials", "steps")
     if args.steps < 100:
         parser.error("--steps must be >= 100 (the report is success within 100 steps)")
-    for export in args.exports:
-        if not os.path.isfile(os.path.join(export, "manifest.json")):
-            parser.error(f"{export} is not an export directory (no manifest.json)")
+    check_exports(parser, args.exports)
     # Each export loaded once, its rings from its own training square, all checked before
     # the first compile.
     agents = []

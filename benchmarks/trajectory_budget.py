@@ -25,7 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import check_at_least, default_commit, run_header, write_result
+from benchmarks.common import (
+    check_at_least,
+    check_exports,
+    default_commit,
+    run_header,
+    write_result,
+)
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import load_export
@@ -121,9 +127,7 @@ def main(argv=None) -> None:
     check_at_least(parser, args, 1, "trajectories", "trials", "test_tasks")
     if args.train_tasks is not None:
         check_at_least(parser, args, 1, "train_tasks")
-    for export in args.exports:
-        if not os.path.isfile(os.path.join(export, "manifest.json")):
-            parser.error(f"{export} is not an export directory (no manifest.json)")
+    check_exports(parser, args.exports)
     loaded = [(export, load_export(export)) for export in args.exports]  # all checked first
 
     result = {**run_header("trajectory_budget", "benchmarks.trajectory_budget", argv,
