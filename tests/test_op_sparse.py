@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from _adversarial import HIDDEN, assert_refused, deploy, small_params
 
+from mjx_pih import provenance
 from mjx_pih.deploy import cli
 from mjx_pih.deploy.robot import RobotGeometry, SafeRobot
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
@@ -182,6 +183,7 @@ def test_op_export_deploys_on_the_sim_robot(op_export, tmp_path):
     assert rc == 0
     summary = json.loads(out.read_text())
     assert summary["variant"] == "OP" and summary["mode"] == "trajectory"
+    assert summary["commit"] == provenance.default_commit()  # what code made the result
     assert summary["motion"] == "sparse success r"
     assert summary["robot"].endswith("SimRobot") and summary["robot_sensors"] == ["force"]
     assert summary["sparse_reward"] == pytest.approx({"inserted": -5 * MM,

@@ -45,6 +45,7 @@ import time
 
 import numpy as np
 
+from mjx_pih import provenance
 from mjx_pih.cli_args import (
     bounded_int,
     output_dir_problem,
@@ -421,6 +422,7 @@ def main(argv=None, make_robot=None) -> int:
     summary = {
         # the NumPy runner and the simulated robot run on this host's CPU
         "device": "cpu", "host": platform.node(), "platform": platform.platform(),
+        "commit": provenance.default_commit(),
         "command": " ".join(["mjx-pih-deploy", *(sys.argv[1:] if argv is None else argv)]),
         "export_dir": os.path.abspath(args.export_dir),
         "export_signed": export_format.is_signed(manifest),
