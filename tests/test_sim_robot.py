@@ -128,6 +128,7 @@ def test_bad_image_is_an_error():
         vision.detect(np.zeros((10, 10, 3), np.float32))
 
 
+@pytest.mark.slow  # renders ~100 frames
 def test_image_m_signs_agree_with_privileged(robot):
     rng = np.random.default_rng(5)
     agree = covered = 0

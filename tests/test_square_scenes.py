@@ -113,6 +113,7 @@ def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path,
     assert "square hole only" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # renders ~100 frames per scene
 @pytest.mark.parametrize("shape", ["CPSH", "CPSH-L"])
 def test_image_m_signs_agree_with_privileged_on_both_scenes(shape):
     """Random moves from the start pose down to the plate: where a move > 0.5 mm along an
