@@ -52,8 +52,9 @@ def measure(export: str, loaded: tuple, train_tasks: int | None, test_tasks: int
     ``test_tasks`` fresh ones."""
     params, pearl, env_config = loaded
     env = PegInHoleEnv(env_config)
-    trainer = make_trainer(env, pearl, pearl.training_tasks(env_config))
-    sets = {"train": np.asarray(pearl.training_tasks(env_config))[:train_tasks],
+    training = pearl.training_tasks(env_config)
+    trainer = make_trainer(env, pearl, training)
+    sets = {"train": np.asarray(training)[:train_tasks],
             "test": np.asarray(tasks_lib.test_tasks(env_config, test_tasks, pearl.seed))}
     episode_length = env_config.episode_length
     steps = trajectories * episode_length
