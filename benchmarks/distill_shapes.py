@@ -5,8 +5,10 @@ For each ``--shapes`` S (GPGH, GPCS; CPSH works too) the CPSH-meta-trained expor
 ``SimRobot(shape=S)`` (classic MuJoCo, no camera) on ``--tasks`` of its training holes and
 collects the actual context (o, a, o′, m) and the alternative (o, a, o′, f) per task
 (``mjx_pih.deploy.collect``: z ~ prior, then z ~ the teacher's posterior; actions sampled by
-the NumPy runner). m is the privileged m from S's true hole, not camera m as in the paper:
-the image detector knows the square hole only. A fresh F/T encoder is trained on those
+the NumPy runner). m is the privileged m from S's true hole by default; ``--motion camera``
+takes camera m from the wrist images, as the paper did, on the square scenes (CPSH, CPSH-L:
+the image detector knows the square hole only), the teacher's posteriors leaving out the
+moves whose features were missed. A fresh F/T encoder is trained on those
 buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks KL(teacher ‖ student)) and
 written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
 ``--episodes`` trials on training and on test holes, within ``--adapt-steps``, beside
@@ -66,9 +68,14 @@ import numpy as np
 from benchmarks.common import check_at_least, default_commit, run_header, write_result
 from benchmarks.distill_force import spread
 from mjx_pih.deploy import cli
-from mjx_pih.deploy.collect import collect_adaptive, collect_on_robot, merge
+from mjx_pih.deploy.collect import (
+    collect_adaptive,
+    collect_on_robot,
+    merge,
+    tasks_with_known_m,
+)
 from mjx_pih.deploy.runner import PearlPolicy
-from mjx_pih.deploy.shapes import SHAPES
+from mjx_pih.deploy.shapes import SHAPES, SQUARE
 from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import export_params, load_export
@@ -76,14 +83,18 @@ from mjx_pih.pearl.distill import (
     DistillConfig,
     distill,
     init_student,
+    known_buffer,
     robot_buffers,
     train_from_buffers,
     with_force_encoder,
 )
 from mjx_pih.pearl.train import make_trainer
 
-MOTION_NOTE = ("the actual context's m is the privileged m from the shape's true hole "
-               "(the image detector knows the square hole only); the paper used camera m")
+MOTION_NOTES = {
+    "privileged": "the actual context's m is the privileged m from the shape's true hole; the "
+                  "paper used camera m",
+    "camera": "the actual context's m is camera m from the wrist images (as the paper's); "
+              "moves whose features were missed are left out of the teacher's posteriors"}
 
 
 def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = False) -> dict:
@@ -133,7 +144,8 @@ def run(args) -> dict[str, dict]:
                            context_batch=args.context_batch, steps=args.steps,
                            learning_rate=args.lr, lr_schedule=args.lr_schedule,
                            prior_episodes=args.prior_episodes,
-                           posterior_episodes=args.posterior_episodes)
+                           posterior_episodes=args.posterior_episodes,
+                           motion_source=args.motion)  # the MJX baseline's m alike
     config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
     key = jax.random.PRNGKey(args.seed)
     source = {"source_export": os.path.abspath(args.export), "distill_samples": args.samples,
@@ -167,17 +179,31 @@ def run(args) -> dict[str, dict]:
     results = {}
     for i, shape in enumerate(args.shapes):
         t0 = time.perf_counter()
-        robot = SimRobot(env_config, seed=args.seed + i, render=False, shape=shape)
+        robot = SimRobot(env_config, seed=args.seed + i, render=args.motion == "camera",
+                         shape=shape)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
                                 config.prior_episodes, config.posterior_episodes,
                                 config.context_batch, seed=args.seed + i,
-                                ft_tare=args.ft_tare)
+                                ft_tare=args.ft_tare, motion=args.motion)
         collect_s = time.perf_counter() - t0
-        actual, alternative = robot_buffers(data.actual, data.alternative)
-        agent, metrics = train_from_buffers(trainer, params, actual, alternative,
-                                            jax.random.fold_in(key, 10 + i), config)
+
+        def fit(data, key):  # a fresh encoder on all the data so far
+            if args.motion == "camera":  # the tasks that give the teacher a posterior
+                data, kept = tasks_with_known_m(data)
+                fit_tasks.append(len(kept))
+            actual, alternative = robot_buffers(data.actual, data.alternative)
+            known = known_buffer(data.known, actual) if args.motion == "camera" else None
+            fit_config = dataclasses.replace(
+                config, num_tasks=len(data.known), meta_batch=min(config.meta_batch,
+                                                                  len(data.known)))
+            return train_from_buffers(trainer, params, actual, alternative, key, fit_config,
+                                      known)
+
+        fit_tasks = []  # camera m: the tasks each fit trained on
+
+        agent, metrics = fit(data, jax.random.fold_in(key, 10 + i))
         extra = {**source, "distill_samples": total,
-                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTE,
+                 "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTES[args.motion],
                  "ft_tare": args.ft_tare}  # mjx-pih-deploy tares as the collection did
         dagger = []
         for r, samples in enumerate(rounds):  # the latest encoder acts; its moves join the data
@@ -187,11 +213,9 @@ def run(args) -> dict[str, dict]:
                 **extra, "distill_samples": args.samples + sum(rounds[:r])}))
             extra_data = collect_adaptive(student, robot, distill_tasks, samples,
                                           args.adapt_steps, seed=args.seed + 100 + i + 10 * r,
-                                          ft_tare=args.ft_tare)
+                                          ft_tare=args.ft_tare, motion=args.motion)
             data = merge(data, extra_data)
-            actual, alternative = robot_buffers(data.actual, data.alternative)
-            agent, metrics = train_from_buffers(trainer, params, actual, alternative,
-                                                jax.random.fold_in(key, 20 + i + 10 * r), config)
+            agent, metrics = fit(data, jax.random.fold_in(key, 20 + i + 10 * r))
             dagger.append({"samples": samples, "seconds": time.perf_counter() - t1,
                            "trial_success": extra_data.prior_success,
                            "safety_stops": extra_data.safety_stops})
@@ -203,6 +227,8 @@ def run(args) -> dict[str, dict]:
                "collection_prior_success": data.prior_success,
                "collection_posterior_success": data.posterior_success,
                "collection_safety_stops": data.safety_stops,
+               "known_m_fraction": float(data.known.mean()),  # 1 with privileged m
+               "fit_tasks": fit_tasks or None,  # camera m: tasks of known m, per fit
                "dagger": dagger,  # one entry per round, in order
                "abs_force_torque_percentiles": {
                    str(q): np.percentile(ft, q, axis=0).tolist() for q in (50, 90, 99, 99.9)},
@@ -223,8 +249,8 @@ def run(args) -> dict[str, dict]:
                 f"{k} {v['success_rate']:.0%}" for k, v in success[which].items()), flush=True)
         results[shape] = {
             "shape": shape, "shape_params": dataclasses.asdict(SHAPES[shape]),
-            "export": args.export, "variant": pearl.variant, "motion_source": "privileged",
-            "motion_note": MOTION_NOTE,
+            "export": args.export, "variant": pearl.variant, "motion_source": args.motion,
+            "motion_note": MOTION_NOTES[args.motion],
             "distill_config": dataclasses.asdict(config),
             "distill_samples_total": total,
             "dagger_rounds": rounds,
@@ -261,6 +287,9 @@ def main(argv=None) -> int:
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--motion", choices=sorted(MOTION_NOTES), default="privileged",
+                        help="the actual context's m: the shape's true hole, or camera m from "
+                             "the wrist images (square shapes only)")
     parser.add_argument("--ft-tare", type=int, default=0, metavar="N",
                         help="tare the F/T on N readings at the start pose before each episode, "
                              "in the collection and in every deployment (0: no tare)")
@@ -286,6 +315,11 @@ def main(argv=None) -> int:
                          "a round takes the same number of moves on every hole")
     if not args.lr > 0:
         parser.error("--lr must be > 0")
+    if args.motion == "camera":
+        round_shapes = [s for s in args.shapes if not isinstance(SHAPES[s], SQUARE)]
+        if round_shapes:
+            parser.error(f"--motion camera needs a square hole the image detector finds; "
+                         f"{round_shapes} have none (use --motion privileged)")
     header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)
     try:
         results = run(args)

@@ -22,6 +22,7 @@ from mjx_pih.pearl.distill import (
     distillation_loss,
     gaussian_kl,
     init_student,
+    known_buffer,
     make_train_student,
 )
 from mjx_pih.pearl.force_context import (
@@ -72,6 +73,51 @@ def test_loss_is_kl_teacher_to_student_summed_over_tasks():
         reverse += hand_kl(s_mean, s_var, t_mean, t_var)
     assert abs(expected - reverse) > 1e-3 * abs(expected)
     np.testing.assert_allclose(float(loss), expected, rtol=1e-4)
+
+
+def test_loss_leaves_the_transitions_of_unknown_m_out_of_the_teachers_posterior():
+    """With ``actual_known`` the teacher's posterior is the product over each task's known
+    transitions alone (camera m missed a feature on the others), written out per task; the
+    student's posterior still takes every transition."""
+    encoder = ContextEncoder(latent_size=1, hidden=(8,))
+    key_t, key_s, key_a, key_b = jax.random.split(jax.random.PRNGKey(3), 4)
+    teacher = encoder.init(key_t, jnp.zeros((1, 3)))
+    student = encoder.init(key_s, jnp.zeros((1, 5)))
+    actual = jax.random.normal(key_a, (2, 4, 3))
+    alternative = jax.random.normal(key_b, (2, 6, 5))
+    known = jnp.array([[True, False, True, False], [False, False, False, True]])
+    loss, _ = distillation_loss(student, teacher, encoder, actual, alternative, known)
+    expected = 0.0
+    for task in range(2):
+        rows = np.flatnonzero(np.asarray(known[task]))
+        tm, tv = (np.asarray(x, np.float64)
+                  for x in encoder.apply(teacher, actual[task][rows]))
+        sm, sv = (np.asarray(x, np.float64) for x in encoder.apply(student, alternative[task]))
+        t_var, s_var = 1 / np.sum(1 / tv), 1 / np.sum(1 / sv)
+        expected += hand_kl(t_var * np.sum(tm / tv), t_var, s_var * np.sum(sm / sv), s_var)
+    np.testing.assert_allclose(float(loss), expected, rtol=1e-4)
+    unmasked, _ = distillation_loss(student, teacher, encoder, actual, alternative)
+    assert abs(float(unmasked) - expected) > 1e-3 * abs(expected)
+
+
+def test_known_flags_are_drawn_with_the_transitions_they_describe():
+    """The training step draws the flags under the actual context's key: the same entries,
+    so each drawn transition carries its own flag (here a flag computed from its data)."""
+    obs = jax.random.normal(jax.random.PRNGKey(4), (3, 50, 2))
+    actual = buffers.filled({"obs": obs})
+    known = known_buffer(np.asarray(obs[..., 0] > 0), actual)
+    key, ids = jax.random.PRNGKey(5), jnp.array([2, 0])
+    drawn = buffers.sample(actual, key, ids, 40)
+    flags = buffers.sample(known, key, ids, 40)
+    np.testing.assert_array_equal(np.asarray(flags), np.asarray(drawn["obs"][..., 0] > 0))
+
+
+def test_known_flags_must_match_the_buffer_and_leave_each_task_a_known_move():
+    actual = buffers.filled({"obs": jnp.zeros((2, 5, 3))})
+    with pytest.raises(ValueError, match="shape"):
+        known_buffer(np.ones((2, 4), bool), actual)
+    with pytest.raises(ValueError, match=r"tasks \[1\] have no transition with a known m"):
+        known_buffer(np.array([[True] * 5, [False] * 5]), actual)
 
 
 def test_no_gradient_reaches_the_teacher():

@@ -11,9 +11,11 @@ from mjx_pih.deploy import cli
 from mjx_pih.deploy.collect import (
     ACTUAL_FIELDS,
     ALTERNATIVE_FIELDS,
+    RobotCollection,
     collect_adaptive,
     collect_on_robot,
     merge,
+    tasks_with_known_m,
 )
 from mjx_pih.deploy.export_format import env_config_from
 from mjx_pih.deploy.runner import PearlPolicy
@@ -86,6 +88,76 @@ def test_collection_refuses_a_robot_without_ft_and_a_partial_run(teacher, env_co
                          SAMPLES)
     with pytest.raises(ValueError, match="multiple of"):
         collect_on_robot(teacher, SimRobot(env_config, render=False, shape="GPCS"), TASKS, 150)
+
+
+def test_collection_refuses_camera_m_without_a_camera_and_an_unknown_motion(teacher,
+                                                                           env_config):
+    robot = SimRobot(env_config, render=False)  # F/T only
+    with pytest.raises(ValueError, match="needs the robot's wrist camera"):
+        collect_on_robot(teacher, robot, TASKS, SAMPLES, motion="camera")
+    with pytest.raises(ValueError, match="needs the robot's wrist camera"):
+        collect_adaptive(teacher, robot, TASKS, 2 * 30, motion="camera")
+    with pytest.raises(ValueError, match="motion must be one of"):
+        collect_on_robot(teacher, robot, TASKS, SAMPLES, motion="image")
+
+
+def test_privileged_collection_knows_every_m(gpgh_data):
+    assert gpgh_data.known.shape == gpgh_data.actual["done"].shape
+    assert gpgh_data.known.dtype == bool and gpgh_data.known.all()
+
+
+@pytest.fixture(scope="module")
+def camera_data(teacher, env_config):
+    robot = SimRobot(env_config, seed=0, render=True, shape="CPSH")
+    return robot, collect_on_robot(teacher, robot, TASKS, SAMPLES, seed=0, motion="camera")
+
+
+@pytest.mark.slow
+def test_camera_collection_takes_m_from_the_images(camera_data, env_config):
+    """Camera m on CPSH: a move is known when both images showed the features (some are
+    not: the peg hides the hole near it); a known move's m has the privileged m's sign on
+    moves of more than 0.5 mm of it and is within a fraction of a mm of it."""
+    _, data = camera_data
+    depth = env_config.hole_depth_mm * MM
+    assert data.known.shape == (len(TASKS), SAMPLES // len(TASKS))
+    assert data.known.any() and not data.known.all()
+    for i, task in enumerate(TASKS):
+        hole = np.array([task[0], task[1], -depth])
+        privileged = np.array([geometry.motion_to_hole_axes(o, o2, hole).sum() for o, o2 in
+                               zip(data.actual["obs"][i], data.actual["next_obs"][i],
+                                   strict=True)])
+        known, camera = data.known[i], data.actual["motion"][i]
+        large = known & (np.abs(privileged) > 0.5 * MM)
+        assert large.sum() >= 10
+        assert np.mean(np.sign(camera[large]) == np.sign(privileged[large])) > 0.9
+        assert np.median(np.abs(camera[known] - privileged[known])) < 0.3 * MM
+
+
+@pytest.mark.slow
+def test_adaptive_camera_collection_marks_its_known_moves_and_merges(camera_data, teacher):
+    robot, data = camera_data
+    extra = collect_adaptive(teacher, robot, TASKS, 2 * 30, trial_steps=30, seed=0,
+                             motion="camera")
+    assert extra.known.shape == (len(TASKS), 30) and extra.known.dtype == bool
+    joined = merge(data, extra)
+    np.testing.assert_array_equal(joined.known, np.concatenate([data.known, extra.known], 1))
+
+
+def test_tasks_with_known_m_keeps_the_tasks_a_teacher_can_infer():
+    """Tasks whose every m is unknown are dropped from both contexts, the others kept whole
+    and in order; none known is refused."""
+    n = 4
+    known = np.array([[False] * n, [True, False, False, False], [False] * n, [True] * n])
+    side = {"obs": np.arange(4 * n * 3, dtype=float).reshape(4, n, 3)}
+    data = RobotCollection(dict(side), dict(side), 0.5, 0.0, 1, known)
+    kept_data, kept = tasks_with_known_m(data)
+    assert kept.tolist() == [1, 3]
+    np.testing.assert_array_equal(kept_data.actual["obs"], side["obs"][[1, 3]])
+    np.testing.assert_array_equal(kept_data.alternative["obs"], side["obs"][[1, 3]])
+    np.testing.assert_array_equal(kept_data.known, known[[1, 3]])
+    assert (kept_data.prior_success, kept_data.safety_stops) == (0.5, 1)
+    with pytest.raises(ValueError, match="no task has a move with a known m"):
+        tasks_with_known_m(data._replace(known=np.zeros_like(known)))
 
 
 def _check_motion(data, env_config):
@@ -209,6 +281,17 @@ def test_distill_shapes_refuses_a_round_that_does_not_split_over_the_holes(capsy
     assert exit_.value.code == 2 and "--dagger-samples 1010" in err and "--tasks 40" in err
 
 
+def test_distill_shapes_refuses_camera_m_on_a_round_hole(capsys):
+    """The detector finds square holes only: camera m on GPGH is refused before any work."""
+    from benchmarks import distill_shapes
+
+    with pytest.raises(SystemExit) as exit_:
+        distill_shapes.main(["--export", EXPORT, "--shapes", "CPSH", "GPGH",
+                             "--motion", "camera"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "['GPGH']" in err and "--motion privileged" in err
+
+
 def test_dagger_rounds_keep_the_order_and_drop_empty_rounds():
     from benchmarks.distill_shapes import dagger_rounds
 
@@ -226,10 +309,12 @@ def test_distill_shapes_refuses_a_negative_round_among_several(capsys):
 
 
 @pytest.mark.slow
-def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path):
+@pytest.mark.parametrize("motion", ["privileged", "camera"])
+def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path, motion):
     """``--dagger-samples 10 6``: two rounds, each acting with the encoder trained on the data
     so far (its export written before the round with that sample count), the final encoder
-    on all of it; the JSON lists the rounds and the total."""
+    on all of it; the JSON lists the rounds and the total, and the m the actual context
+    held (camera m: only some moves known)."""
     import json
 
     from benchmarks import distill_shapes
@@ -240,10 +325,16 @@ def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path)
         "--posterior-episodes", "0", "--dagger-samples", "10", "6", "--steps", "20",
         "--meta-batch", "2", "--context-batch", "10", "--episodes", "1", "--adapt-steps", "5",
         "--ft-tare", "2", "--skip-baselines", "--export-dir", str(tmp_path / "exports"),
-        "--out-dir", str(out), "--commit", "test"])
+        "--out-dir", str(out), "--commit", "test", "--motion", motion])
     assert rc == 0
     with open(out / "CPSH.json") as f:
         result = json.load(f)
+    assert result["motion_source"] == motion
+    known, fits = result["distillation"]["known_m_fraction"], result["distillation"]["fit_tasks"]
+    if motion == "privileged":
+        assert known == 1.0 and fits is None
+    else:  # one hole's first run saw no hole: that fit trains on the other alone
+        assert 0.0 < known < 1.0 and len(fits) == 3 and all(1 <= n <= 2 for n in fits)
     assert result["dagger_rounds"] == [10, 6]
     assert result["distill_samples_total"] == 116
     assert [r["samples"] for r in result["distillation"]["dagger"]] == [10, 6]

@@ -9,10 +9,13 @@ acts on z ~ prior for ``prior_episodes`` episodes, then on z from the teacher's 
 its task (``context_batch`` actual-context transitions drawn from the task's prior phase) for
 ``posterior_episodes`` episodes; actions are sampled from the policy.
 
-m is the privileged m from the robot's true hole (``privileged_motion_terms``, summed over
-axes, as the env's ``motion_to_hole``), so collection needs a simulated robot. Why not camera
-m: the image detector knows the square hole only, so on the gear hole and the shaft there is
-no camera m to take; the paper collected with camera m on the real robot.
+m is, by ``motion``, the privileged m from the robot's true hole (``privileged_motion_terms``,
+summed over axes, as the env's ``motion_to_hole``; a simulated robot) or camera m from the
+wrist images before and after each move (``session.CameraSense``), as the paper collected on
+its real robot. The image detector knows the square hole only, so camera m is for the square
+scenes (CPSH, CPSH-L). A move whose features were missed has no camera m: it stays in the
+alternative context (f is read every move) and is marked unknown in ``RobotCollection.known``,
+so the teacher's posteriors leave it out, as deployment does for a privileged-m agent.
 
 ``collect_adaptive`` stores the same two contexts from deployment-like trials instead: an
 actor adapts online (``runner.Adapter``, single-transition) from its own context — the F/T
@@ -31,10 +34,11 @@ import numpy as np
 
 from mjx_pih.deploy.robot import SafeRobot, SafetyStop
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
-from mjx_pih.deploy.session import return_to_start, setup_from_manifest
+from mjx_pih.deploy.session import CameraSense, return_to_start, setup_from_manifest
 
 ACTUAL_FIELDS = ("obs", "action", "reward", "motion", "next_obs", "done")  # context.Transition
 ALTERNATIVE_FIELDS = ("obs", "action", "force_torque", "next_obs")  # force_context.ForceContext
+MOTIONS = ("privileged", "camera")  # where the actual context's m comes from
 
 
 class RobotCollection(NamedTuple):
@@ -43,6 +47,7 @@ class RobotCollection(NamedTuple):
     prior_success: float  # fraction of runs that inserted in the prior phase
     posterior_success: float  # the same in the posterior phase (0 without one)
     safety_stops: int  # moves the safety layer halted (not stored; the episode restarted)
+    known: np.ndarray  # (tasks, n) bool: the move's m is known (camera m: both detections)
 
 
 def runs_per_task(samples: int, num_tasks: int, prior_episodes: int, posterior_episodes: int,
@@ -69,20 +74,45 @@ def _reward(pose: np.ndarray, task: np.ndarray, hole_depth: float) -> float:
     return -float(np.linalg.norm(pose[:3] - np.array([task[0], task[1], -hole_depth])))
 
 
+class _Motion:
+    """Each move's m for the actual context: privileged, or camera m (``CameraSense``, missed
+    features skipped: the move's m is then unknown)."""
+
+    def __init__(self, robot, setup, motion: str):
+        self.robot = robot
+        self.camera = CameraSense(robot, setup, "camera", "skip") if motion == "camera" else None
+
+    def start(self, pose) -> None:
+        """A new episode (or trial) starts at ``pose``: the camera's first image."""
+        if self.camera is not None:
+            self.camera.start(pose)
+
+    def after_move(self, pose, nxt, safe) -> tuple[float, bool]:
+        """(m, known) of the move pose → nxt."""
+        if self.camera is None:
+            return float(np.sum(self.robot.privileged_motion_terms(pose, nxt))), True
+        m, known, _ = self.camera.after_move(pose, nxt, safe)
+        return m, bool(known)
+
+
 def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int, setup,
-           rng: np.random.Generator, max_stops: int, tare: int = 0) -> tuple[list, bool, int]:
+           rng: np.random.Generator, max_stops: int, tare: int = 0,
+           sense: _Motion | None = None) -> tuple[list, bool, int]:
     """``moves`` stored moves of one run on ``z`` from the start pose, episodes of
     ``setup.episode_length`` (restarted on insertion, as the env's auto-reset).
 
     Returns:
-      (rows of (o, a, r, m, o′, done, f), whether any episode inserted, safety stops)."""
+      (rows of (o, a, r, m, o′, done, f, known), whether any episode inserted, safety
+      stops)."""
     robot = safe.robot
+    sense = sense or _Motion(robot, setup, "privileged")
     rows, inserted, stops, in_episode = [], False, 0, 0
 
     def restart():  # a new episode at the start pose; the F/T tared there if asked
         robot.reset(task)
         if tare:
             safe.tare(tare)
+        sense.start(safe.pose())
 
     restart()
     hole_depth = -setup.hole_height
@@ -99,10 +129,10 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
             restart()  # the halted move is not stored; a new episode starts
             in_episode = 0
             continue
-        m = float(np.sum(robot.privileged_motion_terms(pose, nxt)))
+        m, known = sense.after_move(pose, nxt, safe)
         done = bool(nxt[2] <= -setup.success_depth)
         rows.append((pose, action, _reward(nxt, task, hole_depth), m, nxt, float(done),
-                     safe.wrench.copy()))
+                     safe.wrench.copy(), known))
         in_episode += 1
         inserted |= done
         if done:
@@ -112,26 +142,38 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
             return_to_start(safe, setup.start)
             if tare:
                 safe.tare(tare)
+            sense.start(safe.pose())
             in_episode = 0
     return rows, inserted, stops
 
 
-def _stack(rows: list) -> tuple[dict, dict]:
-    obs, action, reward, motion, next_obs, done, wrench = (np.asarray(x) for x in zip(*rows))
+def _stack(rows: list) -> tuple[dict, dict, np.ndarray]:
+    obs, action, reward, motion, next_obs, done, wrench, known = (np.asarray(x)
+                                                                 for x in zip(*rows))
     actual = {"obs": obs, "action": action, "reward": reward, "motion": motion,
               "next_obs": next_obs, "done": done}
-    return actual, {"obs": obs, "action": action, "force_torque": wrench, "next_obs": next_obs}
+    return (actual, {"obs": obs, "action": action, "force_torque": wrench, "next_obs": next_obs},
+            known.astype(bool))
+
+
+def _check_motion(motion: str, robot) -> None:
+    if motion not in MOTIONS:
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
+    if motion == "camera" and "camera" not in getattr(robot, "sensors", ()):
+        raise ValueError(f"motion='camera' needs the robot's wrist camera; robot "
+                         f"{type(robot).__name__} has sensors {sorted(robot.sensors)}")
 
 
 def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_episodes: int = 1,
                      posterior_episodes: int = 1, context_batch: int = 100, seed: int = 0,
                      force_limit: float = 30.0, max_stops: int = 20,
-                     ft_tare: int = 0) -> RobotCollection:
+                     ft_tare: int = 0, motion: str = "privileged") -> RobotCollection:
     """The actual and the alternative context of ``samples`` moves on ``tasks``.
 
     Args:
       policy: the teacher, an m export (sensor 'camera': its context is (o, a, o′, m)).
-      robot: a simulated robot (``privileged_motion_terms``, ``reset``) with the wrist F/T.
+      robot: a simulated robot (``reset``) with the wrist F/T, and ``privileged_motion_terms``
+        or the wrist camera by ``motion``.
       tasks: (num_tasks, 3) hole offsets (metres, radians).
       samples: moves over all tasks (a whole number of runs: ``runs_per_task``).
       prior_episodes, posterior_episodes: episodes per run on z ~ prior, then on z ~ the
@@ -142,17 +184,20 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
       max_stops: safety stops tolerated per run before the collection gives up.
       ft_tare: > 0 tares the F/T on that many readings at the start pose before each
         episode (``SafeRobot.tare``), as ``session.run_trial`` does with the same setting.
+      motion: the actual context's m, ``"privileged"`` or ``"camera"`` (``MOTIONS``); the
+        posterior phase's posteriors draw from the prior phase's known moves only (none
+        known: z ~ prior).
     Returns:
       ``RobotCollection``; each task's runs one after another, each run's moves in order
       (prior phase of every run, then the posterior phase).
     Raises:
-      ValueError for a force or reward-context export, a robot without F/T or privileged m,
+      ValueError for a force or reward-context export, a robot without F/T or the m source,
       or bad sizes; ``SafetyStop`` past ``max_stops`` in one run."""
     manifest = policy.manifest
     if manifest["sensor"] == "force" or manifest["variant"] == "OP":
         raise ValueError(f"the teacher must be an m agent (variant MP or MR, sensor 'camera'), "
                          f"got variant {manifest['variant']!r}, sensor {manifest['sensor']!r}")
-    _check_robot(robot)
+    _check_robot(robot, motion)
     tasks = np.asarray(tasks, np.float64)
     if tasks.ndim != 2 or tasks.shape[1] != 3 or not np.all(np.isfinite(tasks)):
         raise ValueError(f"tasks must be finite (num_tasks, 3), got shape {tasks.shape}")
@@ -164,64 +209,75 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
     safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
                      manifest["workspace_high"], force_limit)
     rng = np.random.default_rng(seed)
+    sense = _Motion(robot, setup, motion)
     latent = policy.latent_size
-    actual, alternative = [], []
+    actual, alternative, known = [], [], []
     prior_hits = posterior_hits = stops = 0
     for task in tasks:
         prior_rows = []
         for _ in range(runs):
             rows, hit, s = _phase(policy, safe, task, rng.standard_normal(latent),
-                                  prior_episodes * length, setup, rng, max_stops, ft_tare)
+                                  prior_episodes * length, setup, rng, max_stops, ft_tare, sense)
             prior_rows += rows
             prior_hits += hit
             stops += s
         task_rows = list(prior_rows)
         if posterior_episodes:
-            prior_actual, _ = _stack(prior_rows)
+            prior_actual, _, prior_known = _stack(prior_rows)
             features = policy.context_features(prior_actual["obs"], prior_actual["action"],
                                                prior_actual["next_obs"], prior_actual["motion"])
+            usable = np.flatnonzero(prior_known)
             for _ in range(runs):  # each run's z: the posterior of its own draw of the context
-                idx = rng.integers(0, len(prior_rows), context_batch)
-                mean, var = policy.posterior(*policy.encode(features[idx]))
-                z = mean + np.sqrt(var) * rng.standard_normal(latent)
+                z = rng.standard_normal(latent)
+                if usable.size:
+                    idx = usable[rng.integers(0, usable.size, context_batch)]
+                    mean, var = policy.posterior(*policy.encode(features[idx]))
+                    z = mean + np.sqrt(var) * z
                 rows, hit, s = _phase(policy, safe, task, z, posterior_episodes * length, setup,
-                                      rng, max_stops, ft_tare)
+                                      rng, max_stops, ft_tare, sense)
                 task_rows += rows
                 posterior_hits += hit
                 stops += s
-        a, f = _stack(task_rows)
+        a, f, k = _stack(task_rows)
         actual.append(a)
         alternative.append(f)
+        known.append(k)
     total = runs * len(tasks)
     return RobotCollection(
         {k: np.stack([a[k] for a in actual]) for k in ACTUAL_FIELDS},
         {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
-        prior_hits / total, posterior_hits / total if posterior_episodes else 0.0, stops)
+        prior_hits / total, posterior_hits / total if posterior_episodes else 0.0, stops,
+        np.stack(known))
 
 
 
-def _check_robot(robot) -> None:
+def _check_robot(robot, motion: str) -> None:
     if "force" not in getattr(robot, "sensors", ()):
         raise ValueError(f"robot {type(robot).__name__} has no wrist F/T sensor: no f to collect")
-    if not hasattr(robot, "privileged_motion_terms"):
-        raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: the "
-                         "actual context needs m from the true hole (a simulated robot)")
+    _check_motion(motion, robot)
+    if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: "
+                         "privileged m needs the true hole (a simulated robot); "
+                         "motion='camera' takes m from the wrist images")
 
 
 def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps: int = 150,
                      seed: int = 0, force_limit: float = 30.0,
-                     max_stops: int = 20, ft_tare: int = 0) -> RobotCollection:
+                     max_stops: int = 20, ft_tare: int = 0,
+                     motion: str = "privileged") -> RobotCollection:
     """The actual and the alternative context of ``samples`` moves of deployment-like trials.
 
     Per task, trials one after another until the task's share of moves is spent: each trial
     starts a fresh ``runner.Adapter`` (single-transition, z and actions sampled) on the
     start pose and runs up to ``trial_steps`` moves in episodes of the export's length
     (back to the start between them) or until it inserts, as ``mjx-pih-deploy`` does. The
-    actor adapts from its own context: f for a force export, the privileged m otherwise.
+    actor adapts from its own context: f for a force export, the actual context's m
+    otherwise (a move of unknown camera m left out of it, as deployment does).
 
     Args:
       actor: the acting export (a force export: the student; an m export: the teacher).
-      robot: a simulated robot with the wrist F/T and ``privileged_motion_terms``.
+      robot: a simulated robot with the wrist F/T, and ``privileged_motion_terms`` or the
+        wrist camera by ``motion``.
       tasks: (num_tasks, 3) hole offsets (metres, radians).
       samples: moves over all tasks, a multiple of ``len(tasks)``.
       trial_steps: the trials' step limit (deployment's ``--steps``).
@@ -230,16 +286,17 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
       max_stops: safety stops tolerated per task before the collection gives up.
       ft_tare: > 0 tares the F/T on that many readings at the start pose before each
         episode (``SafeRobot.tare``).
+      motion: the actual context's m, ``"privileged"`` or ``"camera"`` (``MOTIONS``).
     Returns:
       ``RobotCollection``; ``prior_success`` is the fraction of trials that inserted
       (``posterior_success`` 0).
     Raises:
-      ValueError for a reward-context actor, a robot without F/T or privileged m, or bad
+      ValueError for a reward-context actor, a robot without F/T or the m source, or bad
       sizes; ``SafetyStop`` past ``max_stops`` on one task."""
     manifest = actor.manifest
     if manifest["variant"] == "OP" and manifest["sensor"] != "force":
         raise ValueError("variant OP puts r in its context: no r on a robot")
-    _check_robot(robot)
+    _check_robot(robot, motion)
     tasks = np.asarray(tasks, np.float64)
     if tasks.ndim != 2 or tasks.shape[1] != 3 or not np.all(np.isfinite(tasks)):
         raise ValueError(f"tasks must be finite (num_tasks, 3), got shape {tasks.shape}")
@@ -254,7 +311,8 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                      manifest["workspace_high"], force_limit)
     force = actor.sensor == "force"
     rng = np.random.default_rng(seed)
-    actual, alternative = [], []
+    sense = _Motion(robot, setup, motion)
+    actual, alternative, known = [], [], []
     trials = hits = stops = 0
     for task in tasks:
         rows, task_stops = [], 0
@@ -263,6 +321,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
             robot.reset(task)
             if ft_tare:
                 safe.tare(ft_tare)
+            sense.start(safe.pose())
             trials += 1
             in_episode = 0
             for step in range(trial_steps):
@@ -278,14 +337,17 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                         raise
                     break  # the halted move is not stored; a new trial starts
                 nxt = safe.pose()
-                m = float(np.sum(robot.privileged_motion_terms(pose, nxt)))
+                m, m_known = sense.after_move(pose, nxt, safe)
                 done = bool(nxt[2] <= -setup.success_depth)
                 wrench = safe.wrench.copy()
                 rows.append((pose, action, _reward(nxt, task, -setup.hole_height), m, nxt,
-                             float(done), wrench))
+                             float(done), wrench, m_known))
                 in_episode += 1
                 ended = done or in_episode >= setup.episode_length
-                adapter.observe(pose, action, nxt, wrench if force else m, ended)
+                if force:
+                    adapter.observe(pose, action, nxt, wrench, ended)
+                else:
+                    adapter.observe(pose, action, nxt, m, ended, informative=m_known)
                 if done:
                     hits += 1
                     break
@@ -293,20 +355,22 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                     return_to_start(safe, setup.start)
                     if ft_tare:
                         safe.tare(ft_tare)
+                    sense.start(safe.pose())
                     in_episode = 0
         stops += task_stops
-        a, f = _stack(rows)
+        a, f, k = _stack(rows)
         actual.append(a)
         alternative.append(f)
+        known.append(k)
     return RobotCollection(
         {k: np.stack([a[k] for a in actual]) for k in ACTUAL_FIELDS},
         {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
-        hits / trials, 0.0, stops)
+        hits / trials, 0.0, stops, np.stack(known))
 
 
 def merge(*collections: RobotCollection) -> RobotCollection:
-    """The collections' moves joined per task (their n axes concatenated); the success
-    fractions and stops of the first, the stops summed.
+    """The collections' moves joined per task (their n axes concatenated, ``known`` too); the
+    success fractions of the first, the stops summed.
 
     Raises:
       ValueError when the collections hold different task counts."""
@@ -319,4 +383,24 @@ def merge(*collections: RobotCollection) -> RobotCollection:
 
     first = collections[0]
     return RobotCollection(join("actual"), join("alternative"), first.prior_success,
-                           first.posterior_success, sum(c.safety_stops for c in collections))
+                           first.posterior_success, sum(c.safety_stops for c in collections),
+                           np.concatenate([c.known for c in collections], axis=1))
+
+
+def tasks_with_known_m(collection: RobotCollection) -> tuple[RobotCollection, np.ndarray]:
+    """The collection restricted to the tasks with at least one move of known m, and their
+    indices: a task whose every camera m missed a feature gives its teacher no posterior
+    beyond the prior, so it teaches the student nothing about f.
+
+    Raises:
+      ValueError when no task has a move of known m."""
+    kept = np.flatnonzero(collection.known.any(axis=1))
+    if not kept.size:
+        raise ValueError("no task has a move with a known m (every camera m missed a "
+                         "feature): collect more moves or use privileged m")
+    def take(side):
+        return {k: v[kept] for k, v in side.items()}
+
+    return collection._replace(actual=take(collection.actual),
+                               alternative=take(collection.alternative),
+                               known=collection.known[kept]), kept

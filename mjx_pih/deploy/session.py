@@ -239,7 +239,7 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
             missed = missed_m_for(policy.manifest)
         if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
             raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
-        sense = _CameraSense(robot, setup, motion, missed)
+        sense = CameraSense(robot, setup, motion, missed)
     runner_s = 0.0
     pose = safe.pose()
     sense.start(pose)
@@ -310,7 +310,7 @@ class _ForceSense:
         return TrialResult(success, steps, updates, None, runner_s, 0.0)
 
 
-class _CameraSense:
+class CameraSense:
     """The context's signal of an m export: camera m from the images before and after each
     move (or the privileged m, diagnosis only), compared with privileged m on a simulated
     robot."""

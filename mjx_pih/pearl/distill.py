@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from mjx_pih.pearl import buffers
@@ -139,7 +140,8 @@ def gaussian_kl(p: Gaussian, q: Gaussian) -> jax.Array:
 
 
 def distillation_loss(student_params, teacher_params, encoder: ContextEncoder,
-                      actual: jax.Array, alternative: jax.Array):
+                      actual: jax.Array, alternative: jax.Array,
+                      actual_known: jax.Array | None = None):
     """Σ_tasks KL(q_teacher ‖ q_student) and metrics.
 
     Args:
@@ -147,10 +149,12 @@ def distillation_loss(student_params, teacher_params, encoder: ContextEncoder,
       encoder: the module both apply (their input sizes may differ).
       actual: (tasks, n, feat) teacher features; alternative: (tasks, n', feat') student
         features, drawn independently.
+      actual_known: optional (tasks, n) flags: the teacher's posterior leaves out the
+        transitions whose m is unknown (camera m with a feature missed), as deployment does.
     Returns:
       (loss, metrics)."""
     teacher = jax.lax.stop_gradient(
-        product_of_gaussians(*encoder.apply(teacher_params, actual)))
+        product_of_gaussians(*encoder.apply(teacher_params, actual), actual_known))
     student = product_of_gaussians(*encoder.apply(student_params, alternative))
     kl = gaussian_kl(teacher, student)
     return jnp.sum(kl), {"kl_mean": jnp.mean(kl),
@@ -180,7 +184,7 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
 
     @jax.jit
     def train(key, teacher_params, student_params, actual: buffers.TaskBuffers,
-              alternative: buffers.TaskBuffers):
+              alternative: buffers.TaskBuffers, actual_known: buffers.TaskBuffers | None = None):
         num_tasks = jax.tree.leaves(actual.data)[0].shape[0]
         if config.meta_batch > num_tasks:
             raise ValueError(f"DistillConfig.meta_batch={config.meta_batch} exceeds the "
@@ -193,8 +197,12 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
             # Independent draws: the two posteriors see different transitions of the task.
             t = buffers.sample(actual, k_actual, ids, config.context_batch)
             c = buffers.sample(alternative, k_alt, ids, config.context_batch)
+            # the same key and size: the flags of the very transitions drawn into t
+            known = (None if actual_known is None else
+                     buffers.sample(actual_known, k_actual, ids, config.context_batch))
             (loss, metrics), grads = loss_and_grad(params, teacher_params, encoder,
-                                                   teacher_features(t), student_features(c))
+                                                   teacher_features(t), student_features(c),
+                                                   known)
             updates, opt = optimizer.update(grads, opt, params)
             return (optax.apply_updates(params, updates), opt), {"loss": loss, **metrics}
 
@@ -293,7 +301,8 @@ def with_force_encoder(params: dict[str, Any], student_params) -> dict[str, Any]
 def robot_buffers(actual: dict, alternative: dict) -> tuple[buffers.TaskBuffers,
                                                             buffers.TaskBuffers]:
     """Filled (actual, alternative) buffers of arrays collected on a robot
-    (``mjx_pih.deploy.collect.RobotCollection``: leaves (tasks, n, ...), env units).
+    (``mjx_pih.deploy.collect.RobotCollection``: leaves (tasks, n, ...), env units); its
+    ``known`` flags go to ``known_buffer``.
 
     Raises:
       ValueError when a field is missing or the two sides hold different task counts."""
@@ -311,15 +320,35 @@ def robot_buffers(actual: dict, alternative: dict) -> tuple[buffers.TaskBuffers,
     return out[0], out[1]
 
 
+def known_buffer(known, actual: buffers.TaskBuffers) -> buffers.TaskBuffers:
+    """The (tasks, n) flags of which actual transitions have a known m, as a buffer aligned
+    with ``actual`` (its draws under one key pick the same entries).
+
+    Raises:
+      ValueError when the shape is not the actual buffer's (tasks, n), or a task has no
+      transition with a known m (its teacher posterior would be the prior)."""
+    known = np.asarray(known, bool)
+    shape = jax.tree.leaves(actual.data)[0].shape[:2]
+    if known.shape != shape:
+        raise ValueError(f"known flags of shape {known.shape}, the actual context holds {shape}")
+    empty = np.flatnonzero(~known.any(axis=1))
+    if empty.size:
+        raise ValueError(f"tasks {empty.tolist()} have no transition with a known m (every "
+                         "camera m missed a feature): collect more moves or use privileged m")
+    return buffers.filled(jnp.asarray(known))
+
+
 def train_from_buffers(trainer, params, actual: buffers.TaskBuffers,
                        alternative: buffers.TaskBuffers, key: jax.Array,
-                       config: DistillConfig):
+                       config: DistillConfig, known: buffers.TaskBuffers | None = None):
     """Train a fresh F/T encoder on collected buffers (the MJX env's or a robot's).
 
     Args:
       trainer: a PEARL trainer of the teacher's configs (its encoder, scales, variant).
       params: the teacher's params (``encoder``: the teacher; policy, critics untouched).
       actual, alternative: per-task buffers of ``Transition`` / ``ForceContext``.
+      known: optional ``known_buffer``: the teacher's posteriors leave out the transitions
+        of unknown m.
     Returns:
       (params with ``force_encoder`` added, per-step training metrics)."""
     k_init, k_train = jax.random.split(key)
@@ -327,7 +356,7 @@ def train_from_buffers(trainer, params, actual: buffers.TaskBuffers,
     student = init_student(k_init, encoder, trainer.env.observation_size,
                            trainer.env.action_size)
     train = make_train_student(encoder, config, *trainer_features(trainer))
-    student, metrics = train(k_train, params["encoder"], student, actual, alternative)
+    student, metrics = train(k_train, params["encoder"], student, actual, alternative, known)
     return with_force_encoder(params, student), metrics
 
 
