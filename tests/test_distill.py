@@ -118,6 +118,13 @@ def test_known_flags_must_match_the_buffer_and_leave_each_task_a_known_move():
         known_buffer(np.ones((2, 4), bool), actual)
     with pytest.raises(ValueError, match=r"tasks \[1\] have no transition with a known m"):
         known_buffer(np.array([[True] * 5, [False] * 5]), actual)
+    # A partly filled ring buffer: the flags take its size, and a known move beyond it
+    # does not count.
+    partial = actual._replace(size=jnp.int32(2), insert=jnp.int32(2))
+    flags = known_buffer(np.array([[True] * 5, [False, True, False, False, False]]), partial)
+    assert int(flags.size) == 2 and int(flags.insert) == 2
+    with pytest.raises(ValueError, match=r"tasks \[1\]"):
+        known_buffer(np.array([[True] * 5, [False, False, True, True, True]]), partial)
 
 
 def test_no_gradient_reaches_the_teacher():
@@ -198,6 +205,42 @@ def test_distilled_encoder_reproduces_the_teachers_posterior_on_a_synthetic_task
                              buffers.filled(actual), buffers.filled(blind))
     _, after_blind = posteriors(trained_blind)
     assert np.sum(np.asarray(gaussian_kl(post_t, after_blind))) > 10 * np.sum(kl_after)
+
+
+def test_training_draws_each_transitions_own_flag():
+    """The jitted training masks exactly the drawn transitions of unknown m: what those
+    hold for m does not change the trained encoder by a bit (two different junk values),
+    while flags shifted by one entry let the junk in; all-true flags train as no flags (to
+    rounding: the masked product is another XLA program)."""
+    encoder = ContextEncoder(latent_size=2, hidden=(16,))
+    teacher = encoder.init(jax.random.PRNGKey(20), jnp.zeros((1, 2 * OBS + ACT + 1)))
+    student = init_student(jax.random.PRNGKey(21), encoder, OBS, ACT)
+    actual, alternative = synthetic(jax.random.PRNGKey(22), [-1.0, 1.0], 64)
+    known = np.array(jax.random.bernoulli(jax.random.PRNGKey(23), 0.5, (2, 64)))
+    known[:, 0] = True
+    config = DistillConfig(num_tasks=2, meta_batch=2, context_batch=16, steps=30,
+                           learning_rate=1e-3)
+    train = make_train_student(encoder, config, teacher_of, student_of)
+    key, alt = jax.random.PRNGKey(24), buffers.filled(alternative)
+
+    def trained(junk, flags):
+        poisoned = buffers.filled(actual._replace(
+            motion=jnp.where(jnp.asarray(known), actual.motion, junk)))
+        params, _ = train(key, teacher, student, poisoned, alt, known_buffer(flags, poisoned))
+        return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+    assert same(trained(5.0, known), trained(-5.0, known))
+    shifted = np.roll(known, 1, axis=1)
+    assert not same(trained(5.0, shifted), trained(-5.0, shifted))
+    clean = buffers.filled(actual)
+    with_flags, _ = train(key, teacher, student, clean, alt,
+                          known_buffer(np.ones((2, 64), bool), clean))
+    without, _ = train(key, teacher, student, clean, alt)
+    for x, y in zip(jax.tree.leaves(with_flags), jax.tree.leaves(without), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-7)
 
 
 def fake_step(m, f):

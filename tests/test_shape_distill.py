@@ -99,6 +99,50 @@ def test_collection_refuses_camera_m_without_a_camera_and_an_unknown_motion(teac
         collect_adaptive(teacher, robot, TASKS, 2 * 30, motion="camera")
     with pytest.raises(ValueError, match="motion must be one of"):
         collect_on_robot(teacher, robot, TASKS, SAMPLES, motion="image")
+    gear = SimRobot(env_config, render=False, shape="GPGH")
+    gear.sensors = frozenset({"camera", "force"})
+    with pytest.raises(ValueError, match="square hole the image detector finds"):
+        collect_on_robot(teacher, gear, TASKS, SAMPLES, motion="camera")
+
+
+class _BlindCamera:
+    """A camera sense that never sees the features (every m unknown) and counts the
+    episode starts it is told of."""
+    starts = 0
+
+    def __init__(self, robot, setup, motion, missed):
+        pass
+
+    def start(self, pose):
+        type(self).starts += 1
+
+    def after_move(self, pose, nxt, safe):
+        return 0.0, False, {}
+
+
+def test_camera_collection_that_never_sees_draws_z_from_the_prior_and_restarts_its_camera(
+        teacher, env_config, monkeypatch):
+    """No known move in a task's prior phase: its posterior phase acts on z ~ prior (and
+    the collection completes, every move flagged unknown); the camera is told of every
+    episode start — each phase's, and each after an insertion or a safety stop."""
+    from mjx_pih.deploy import collect
+
+    monkeypatch.setattr(collect, "CameraSense", _BlindCamera)
+    _BlindCamera.starts = 0
+    robot = SimRobot(env_config, seed=0, render=False)
+    robot.sensors = frozenset({"camera", "force"})  # the stub needs no image
+    data = collect_on_robot(teacher, robot, TASKS, SAMPLES, seed=0, motion="camera")
+    assert data.known.shape == (len(TASKS), SAMPLES // len(TASKS)) and not data.known.any()
+    phases = 2 * len(TASKS)  # one prior and one posterior run per task
+    assert _BlindCamera.starts == phases + int(data.actual["done"].sum()) + data.safety_stops
+    with pytest.raises(ValueError, match="no task has a move with a known m"):
+        tasks_with_known_m(data)
+
+
+def test_adaptive_collection_refuses_an_unknown_motion(teacher, env_config):
+    with pytest.raises(ValueError, match="motion must be one of"):
+        collect_adaptive(teacher, SimRobot(env_config, render=False), TASKS, 2 * 30,
+                         motion="pixels")
 
 
 def test_privileged_collection_knows_every_m(gpgh_data):

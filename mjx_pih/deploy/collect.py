@@ -162,6 +162,12 @@ def _check_motion(motion: str, robot) -> None:
     if motion == "camera" and "camera" not in getattr(robot, "sensors", ()):
         raise ValueError(f"motion='camera' needs the robot's wrist camera; robot "
                          f"{type(robot).__name__} has sensors {sorted(robot.sensors)}")
+    shape = getattr(robot, "shape", None)  # a simulated robot names its scene
+    if motion == "camera" and shape is not None:
+        from mjx_pih.deploy.shapes import SQUARE  # mujoco: only where a simulator is
+        if not isinstance(shape, SQUARE):
+            raise ValueError(f"motion='camera' needs a square hole the image detector "
+                             f"finds; this robot's shape is {type(shape).__name__}")
 
 
 def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_episodes: int = 1,
@@ -228,11 +234,12 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
                                                prior_actual["next_obs"], prior_actual["motion"])
             usable = np.flatnonzero(prior_known)
             for _ in range(runs):  # each run's z: the posterior of its own draw of the context
-                z = rng.standard_normal(latent)
-                if usable.size:
+                if usable.size:  # the draws in the order of before camera m: runs reproduce
                     idx = usable[rng.integers(0, usable.size, context_batch)]
                     mean, var = policy.posterior(*policy.encode(features[idx]))
-                    z = mean + np.sqrt(var) * z
+                    z = mean + np.sqrt(var) * rng.standard_normal(latent)
+                else:
+                    z = rng.standard_normal(latent)
                 rows, hit, s = _phase(policy, safe, task, z, posterior_episodes * length, setup,
                                       rng, max_stops, ft_tare, sense)
                 task_rows += rows

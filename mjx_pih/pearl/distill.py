@@ -198,8 +198,12 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
             t = buffers.sample(actual, k_actual, ids, config.context_batch)
             c = buffers.sample(alternative, k_alt, ids, config.context_batch)
             # the same key and size: the flags of the very transitions drawn into t
-            known = (None if actual_known is None else
-                     buffers.sample(actual_known, k_actual, ids, config.context_batch))
+            known = None
+            if actual_known is not None:
+                if actual_known.data.shape != jax.tree.leaves(actual.data)[0].shape[:2]:
+                    raise ValueError(f"actual_known flags {actual_known.data.shape} do not "
+                                     f"match the actual context's (tasks, n)")
+                known = buffers.sample(actual_known, k_actual, ids, config.context_batch)
             (loss, metrics), grads = loss_and_grad(params, teacher_params, encoder,
                                                    teacher_features(t), student_features(c),
                                                    known)
@@ -322,20 +326,22 @@ def robot_buffers(actual: dict, alternative: dict) -> tuple[buffers.TaskBuffers,
 
 def known_buffer(known, actual: buffers.TaskBuffers) -> buffers.TaskBuffers:
     """The (tasks, n) flags of which actual transitions have a known m, as a buffer aligned
-    with ``actual`` (its draws under one key pick the same entries).
+    with ``actual`` (its size and write position: draws under one key pick the same
+    entries). A drawn context with no known transition gives the prior, as in deployment.
 
     Raises:
       ValueError when the shape is not the actual buffer's (tasks, n), or a task has no
-      transition with a known m (its teacher posterior would be the prior)."""
+      transition with a known m (its teacher posterior would always be the prior)."""
     known = np.asarray(known, bool)
     shape = jax.tree.leaves(actual.data)[0].shape[:2]
     if known.shape != shape:
         raise ValueError(f"known flags of shape {known.shape}, the actual context holds {shape}")
-    empty = np.flatnonzero(~known.any(axis=1))
+    filled = known[:, : int(actual.size)]
+    empty = np.flatnonzero(~filled.any(axis=1))
     if empty.size:
         raise ValueError(f"tasks {empty.tolist()} have no transition with a known m (every "
                          "camera m missed a feature): collect more moves or use privileged m")
-    return buffers.filled(jnp.asarray(known))
+    return buffers.TaskBuffers(jnp.asarray(known), actual.insert, actual.size)
 
 
 def train_from_buffers(trainer, params, actual: buffers.TaskBuffers,
