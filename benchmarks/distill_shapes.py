@@ -174,6 +174,22 @@ def run(args) -> dict[str, dict]:
         print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
               f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
     teacher = PearlPolicy.load(args.export)
+
+    def fit(data, key, fit_tasks: list):
+        """A fresh encoder on all the data so far; with camera m on the tasks that give the
+        teacher a posterior (their count appended to ``fit_tasks``)."""
+        known = None
+        if args.motion == "camera":
+            data, kept = tasks_with_known_m(data)
+            fit_tasks.append(len(kept))
+        actual, alternative = robot_buffers(data.actual, data.alternative)
+        if args.motion == "camera":
+            known = known_buffer(data.known, actual)
+        tasks = len(data.known)
+        fit_config = dataclasses.replace(config, num_tasks=tasks,
+                                         meta_batch=min(config.meta_batch, tasks))
+        return train_from_buffers(trainer, params, actual, alternative, key, fit_config, known)
+
     rounds = dagger_rounds(args.dagger_samples)
     total = args.samples + sum(rounds)  # the teacher's moves and every round's
     results = {}
@@ -187,21 +203,8 @@ def run(args) -> dict[str, dict]:
                                 ft_tare=args.ft_tare, motion=args.motion)
         collect_s = time.perf_counter() - t0
 
-        def fit(data, key):  # a fresh encoder on all the data so far
-            if args.motion == "camera":  # the tasks that give the teacher a posterior
-                data, kept = tasks_with_known_m(data)
-                fit_tasks.append(len(kept))
-            actual, alternative = robot_buffers(data.actual, data.alternative)
-            known = known_buffer(data.known, actual) if args.motion == "camera" else None
-            fit_config = dataclasses.replace(
-                config, num_tasks=len(data.known), meta_batch=min(config.meta_batch,
-                                                                  len(data.known)))
-            return train_from_buffers(trainer, params, actual, alternative, key, fit_config,
-                                      known)
-
         fit_tasks = []  # camera m: the tasks each fit trained on
-
-        agent, metrics = fit(data, jax.random.fold_in(key, 10 + i))
+        agent, metrics = fit(data, jax.random.fold_in(key, 10 + i), fit_tasks)
         extra = {**source, "distill_samples": total,
                  "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTES[args.motion],
                  "ft_tare": args.ft_tare}  # mjx-pih-deploy tares as the collection did
@@ -215,7 +218,7 @@ def run(args) -> dict[str, dict]:
                                           args.adapt_steps, seed=args.seed + 100 + i + 10 * r,
                                           ft_tare=args.ft_tare, motion=args.motion)
             data = merge(data, extra_data)
-            agent, metrics = fit(data, jax.random.fold_in(key, 20 + i + 10 * r))
+            agent, metrics = fit(data, jax.random.fold_in(key, 20 + i + 10 * r), fit_tasks)
             dagger.append({"samples": samples, "seconds": time.perf_counter() - t1,
                            "trial_success": extra_data.prior_success,
                            "safety_stops": extra_data.safety_stops})
