@@ -8,7 +8,9 @@ budget, the mean over runs (seeds) with ± one standard deviation shaded. A file
 * a ``benchmarks.deploy_sim`` record (``summaries`` per task set): labelled by its
   summaries — ``OP`` for variant OP (the sparse-success trajectory procedure), ``MP-Force``
   for a force export, ``MP-Camera`` for camera m (privileged m is a diagnosis: skipped);
-* a ``benchmarks.distill_shapes`` record: ``MP-Force``, its own encoder's deployments.
+* a ``benchmarks.distill_shapes`` record: ``MP-Force``, its own encoder's deployments
+  (``MP-Force (camera-m teacher)``, dashed, when its collection took camera m,
+  ``--motion camera``; drawn where it exists, not named where it does not).
 
 Either needs each episode's success and steps (``per_episode``); a file without them (the
 distill_shapes records written before they were kept: rerun them) is listed as skipped. OP is
@@ -39,6 +41,10 @@ from eval.plots import _save, variant_colour
 SHAPES = ("CPSH", "GPGH", "GPCS")
 TASK_SETS = ("train", "test")
 AGENTS = ("MP-Camera", "MP-Force", "OP")
+CAMERA_TAUGHT = "MP-Force (camera-m teacher)"
+OPTIONAL_AGENTS = (CAMERA_TAUGHT,)
+"""Drawn where a result exists; a panel without one does not name them."""
+LINESTYLES = {CAMERA_TAUGHT: "--"}  # MP-Force's colour, another line
 OP_LONG_STEPS = 1000
 """The paper reports OP's success after this many adaptation steps (dashed line)."""
 OP_X_LIMIT = 500
@@ -46,11 +52,13 @@ OP_X_LIMIT = 500
 REPORT_STEPS = (50, 100, 150, 500, 1000)
 DEFAULT_GLOBS = ("benchmarks/results/record/deployment/deploy_sim_cpsh_seed*.json",
                  "benchmarks/results/record/deployment/mp_force/*.json",
+                 "benchmarks/results/record/deployment/mp_force_camera/*.json",
                  "benchmarks/results/record/deployment/op_sparse/*.json")
 SET_TITLES = {"train": "training holes", "test": "test holes"}
 NOTE = ("Mean over runs (one result file each: a seed), ± 1 std shaded. MP-Camera: camera m "
-        "from images; MP-Force: F/T only, one distilled encoder per shape; OP: the sparse "
-        "success reward, the posterior updated after each trajectory.")
+        "from images; MP-Force: F/T only, one distilled encoder per shape (its teacher fed "
+        "privileged m, or camera m where marked); OP: the sparse success reward, the "
+        "posterior updated after each trajectory.")
 
 
 class Run(NamedTuple):
@@ -129,14 +137,16 @@ def runs_of(path: str, record: dict) -> tuple[list[Run], list[Skip]]:
                                 _episodes(summary["per_episode"], f"{path} [{which}]")))
     elif isinstance(record.get("success"), dict) and "shape" in record:  # distill_shapes
         shape = record["shape"]
+        agent = ("MP-Force" if record.get("motion_source", "privileged") == "privileged"
+                 else CAMERA_TAUGHT)
         for which, rows in record["success"].items():
             row = rows.get("mp_force_own")
             if row is None:
-                skipped.append(Skip(path, shape, which, "MP-Force", "no mp_force_own row"))
+                skipped.append(Skip(path, shape, which, agent, "no mp_force_own row"))
             elif "per_episode" not in row:  # written before distill_shapes kept them
-                skipped.append(Skip(path, shape, which, "MP-Force", NO_STEPS))
+                skipped.append(Skip(path, shape, which, agent, NO_STEPS))
             else:
-                runs.append(Run("MP-Force", shape, which, int(record["adapt_steps"]), path,
+                runs.append(Run(agent, shape, which, int(record["adapt_steps"]), path,
                                 _episodes(row["per_episode"], f"{path} [{which}]")))
     else:
         raise ValueError(f"{path}: neither a deploy_sim nor a distill_shapes record")
@@ -171,9 +181,10 @@ def curves(runs: list[Run]) -> dict:
 
 
 def figure(data: dict, path: str, skipped=(), shapes=SHAPES, task_sets=TASK_SETS,
-           agents=AGENTS) -> dict:
+           agents=AGENTS, optional=OPTIONAL_AGENTS) -> dict:
     """Draw the panels of ``curves``' ``data``; an absent agent's legend entry says whether
-    its files lacked per-episode steps (``skipped``) or there was none.
+    its files lacked per-episode steps (``skipped``) or there was none (``optional`` agents
+    are drawn where they exist and not named where they do not).
 
     Returns:
       {shape: {task set: {"drawn": [agents], "absent": {agent: why}, "x_max": steps,
@@ -188,8 +199,10 @@ def figure(data: dict, path: str, skipped=(), shapes=SHAPES, task_sets=TASK_SETS
             ax = axes[i][j]
             panel = data.get(shape, {}).get(which, {})
             drawn, absent, op_long, right = [], {}, None, 0
-            for agent in agents:
+            for agent in (*agents, *optional):
                 curve = panel.get(agent)
+                if curve is None and agent in optional:
+                    continue
                 if curve is None:
                     lacking = any(s.agent == agent and s.shape == shape and s.tasks == which
                                   and s.reason == NO_STEPS for s in skipped)
@@ -201,7 +214,7 @@ def figure(data: dict, path: str, skipped=(), shapes=SHAPES, task_sets=TASK_SETS
                 steps = np.arange(1, limit + 1)
                 colour = variant_colour(agent)
                 runs, episodes = curve["runs"], sum(curve["episodes"])
-                ax.plot(steps, 100 * mean, color=colour,
+                ax.plot(steps, 100 * mean, color=colour, ls=LINESTYLES.get(agent, "-"),
                         label=f"{agent} ({runs} run{'s' if runs > 1 else ''}, "
                               f"{episodes} episodes)")
                 ax.fill_between(steps, 100 * (mean - std), 100 * (mean + std), alpha=0.2,

@@ -26,13 +26,15 @@ def deploy_sim(variant="MP", sensor="camera", motion="camera", shape=None, steps
                                                      "test": summary(test)}}
 
 
-def distill_shapes(shape, train, test=None, per_episode=True):
-    """A benchmarks.distill_shapes record; ``per_episode=False`` as written before."""
+def distill_shapes(shape, train, test=None, per_episode=True, motion=None):
+    """A benchmarks.distill_shapes record; ``per_episode=False`` as written before;
+    ``motion`` its ``motion_source`` (None: absent, as written before)."""
     def row(pairs):
         out = {"success_rate": float(np.mean([ok for ok, _ in pairs])), "episodes": len(pairs)}
         return {**out, "per_episode": _episodes(*pairs)} if per_episode else out
 
     return {"benchmark": "distill_shapes", "shape": shape, "adapt_steps": 150,
+            **({} if motion is None else {"motion_source": motion}),
             "success": {"train": {"mp_force_own": row(train)},
                         "test": {"mp_force_own": row(test or train)}}}
 
@@ -65,6 +67,23 @@ def test_runs_are_labelled_by_what_the_file_says(tmp_path):
     runs, skipped = ssf.runs_of("old.json", distill_shapes("GPGH", [(True, 3)],
                                                            per_episode=False))
     assert runs == [] and {s.reason for s in skipped} == {ssf.NO_STEPS}
+
+
+def test_a_camera_m_teacher_is_its_own_curve_drawn_only_where_it_exists(tmp_path):
+    """distill_shapes with camera m as the actual context: its own agent, drawn beside
+    MP-Force on CPSH; the GPGH panel, which has none, does not name it."""
+    runs, _ = ssf.runs_of("c.json", distill_shapes("CPSH", [(True, 40)], motion="camera"))
+    assert {r.agent for r in runs} == {ssf.CAMERA_TAUGHT}
+    runs, _ = ssf.runs_of("p.json", distill_shapes("CPSH", [(True, 40)], motion="privileged"))
+    assert {r.agent for r in runs} == {"MP-Force"}
+    paths = [_write(tmp_path, "cam.json", distill_shapes("CPSH", [(True, 40)], motion="camera")),
+             _write(tmp_path, "mpf.json", distill_shapes("CPSH", [(True, 20)])),
+             _write(tmp_path, "gpgh.json", distill_shapes("GPGH", [(True, 30)]))]
+    runs, skipped = ssf.collect(paths)
+    shown = ssf.figure(ssf.curves(runs), str(tmp_path / "fig.png"), skipped)
+    assert shown["CPSH"]["train"]["drawn"] == ["MP-Force", ssf.CAMERA_TAUGHT]
+    assert ssf.CAMERA_TAUGHT not in shown["GPGH"]["train"]["absent"]
+    assert shown["GPGH"]["train"]["drawn"] == ["MP-Force"]
 
 
 def test_curves_average_over_runs_with_their_spread():
