@@ -178,13 +178,12 @@ def run(args) -> dict[str, dict]:
     def fit(data, key, fit_tasks: list):
         """A fresh encoder on all the data so far; with camera m on the tasks that give the
         teacher a posterior (their count appended to ``fit_tasks``)."""
-        known = None
-        if args.motion == "camera":
+        camera = args.motion == "camera"
+        if camera:
             data, kept = tasks_with_known_m(data)
             fit_tasks.append(len(kept))
         actual, alternative = robot_buffers(data.actual, data.alternative)
-        if args.motion == "camera":
-            known = known_buffer(data.known, actual)
+        known = known_buffer(data.known, actual) if camera else None
         tasks = len(data.known)
         fit_config = dataclasses.replace(config, num_tasks=tasks,
                                          meta_batch=min(config.meta_batch, tasks))

@@ -96,8 +96,8 @@ class _Motion:
 
 
 def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int, setup,
-           rng: np.random.Generator, max_stops: int, tare: int = 0,
-           sense: _Motion | None = None) -> tuple[list, bool, int]:
+           rng: np.random.Generator, max_stops: int, tare: int, sense: _Motion
+           ) -> tuple[list, bool, int]:
     """``moves`` stored moves of one run on ``z`` from the start pose, episodes of
     ``setup.episode_length`` (restarted on insertion, as the env's auto-reset).
 
@@ -105,7 +105,6 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
       (rows of (o, a, r, m, o′, done, f, known), whether any episode inserted, safety
       stops)."""
     robot = safe.robot
-    sense = sense or _Motion(robot, setup, "privileged")
     rows, inserted, stops, in_episode = [], False, 0, 0
 
     def restart():  # a new episode at the start pose; the F/T tared there if asked
@@ -154,20 +153,6 @@ def _stack(rows: list) -> tuple[dict, dict, np.ndarray]:
               "next_obs": next_obs, "done": done}
     return (actual, {"obs": obs, "action": action, "force_torque": wrench, "next_obs": next_obs},
             known.astype(bool))
-
-
-def _check_motion(motion: str, robot) -> None:
-    if motion not in MOTIONS:
-        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
-    if motion == "camera" and "camera" not in getattr(robot, "sensors", ()):
-        raise ValueError(f"motion='camera' needs the robot's wrist camera; robot "
-                         f"{type(robot).__name__} has sensors {sorted(robot.sensors)}")
-    shape = getattr(robot, "shape", None)  # a simulated robot names its scene
-    if motion == "camera" and shape is not None:
-        from mjx_pih.deploy.shapes import SQUARE  # mujoco: only where a simulator is
-        if not isinstance(shape, SQUARE):
-            raise ValueError(f"motion='camera' needs a square hole the image detector "
-                             f"finds; this robot's shape is {type(shape).__name__}")
 
 
 def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_episodes: int = 1,
@@ -261,7 +246,17 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
 def _check_robot(robot, motion: str) -> None:
     if "force" not in getattr(robot, "sensors", ()):
         raise ValueError(f"robot {type(robot).__name__} has no wrist F/T sensor: no f to collect")
-    _check_motion(motion, robot)
+    if motion not in MOTIONS:
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
+    if motion == "camera" and "camera" not in robot.sensors:
+        raise ValueError(f"motion='camera' needs the robot's wrist camera; robot "
+                         f"{type(robot).__name__} has sensors {sorted(robot.sensors)}")
+    shape = getattr(robot, "shape", None)  # a simulated robot names its scene
+    if motion == "camera" and shape is not None:
+        from mjx_pih.deploy.shapes import SQUARE  # mujoco: only where a simulator is
+        if not isinstance(shape, SQUARE):
+            raise ValueError(f"motion='camera' needs a square hole the image detector "
+                             f"finds; this robot's shape is {type(shape).__name__}")
     if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
         raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: "
                          "privileged m needs the true hole (a simulated robot); "

@@ -189,6 +189,10 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
         if config.meta_batch > num_tasks:
             raise ValueError(f"DistillConfig.meta_batch={config.meta_batch} exceeds the "
                              f"{num_tasks} tasks in the buffers")
+        if (actual_known is not None
+                and actual_known.data.shape != jax.tree.leaves(actual.data)[0].shape[:2]):
+            raise ValueError(f"actual_known flags {actual_known.data.shape} do not match the "
+                             "actual context's (tasks, n)")
 
         def step(carry, k):
             params, opt = carry
@@ -198,12 +202,8 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
             t = buffers.sample(actual, k_actual, ids, config.context_batch)
             c = buffers.sample(alternative, k_alt, ids, config.context_batch)
             # the same key and size: the flags of the very transitions drawn into t
-            known = None
-            if actual_known is not None:
-                if actual_known.data.shape != jax.tree.leaves(actual.data)[0].shape[:2]:
-                    raise ValueError(f"actual_known flags {actual_known.data.shape} do not "
-                                     f"match the actual context's (tasks, n)")
-                known = buffers.sample(actual_known, k_actual, ids, config.context_batch)
+            known = (None if actual_known is None else
+                     buffers.sample(actual_known, k_actual, ids, config.context_batch))
             (loss, metrics), grads = loss_and_grad(params, teacher_params, encoder,
                                                    teacher_features(t), student_features(c),
                                                    known)
