@@ -132,15 +132,22 @@ def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | N
                best: bool = False, overwrite: bool = True, instance: int | None = None):
     """Checkpoint of a training run → export directory.
 
-    ``best``: export the run's best snapshot (highest training-task success) instead of
-    its latest checkpoint. ``overwrite=False`` refuses an existing export before the
-    checkpoint is restored. ``sensor="force"`` is refused: a checkpoint has no F/T encoder.
-    ``instance``: which instance of a batch run (``loop.run`` with seeds) to export."""
+    ``best``: export the run's best snapshot (by the score its evaluation selected with:
+    training tasks only) instead of its latest checkpoint. ``overwrite=False`` refuses an
+    existing export before the checkpoint is restored. ``sensor="force"`` is refused: a
+    checkpoint has no F/T encoder. ``instance``: which instance of a batch run
+    (``loop.run`` with seeds) to export; required for one, refused for a one-instance run."""
     if sensor == "force":
         raise ValueError(NO_FORCE_ENCODER)
     export_format.check_destination(out_dir, overwrite)
     from mjx_pih.env import PegInHoleEnv
-    from mjx_pih.pearl.loop import restore_params
+    from mjx_pih.pearl.loop import restore_params, run_batch
+
+    batch = run_batch(run_dir)
+    if batch is not None and instance is None:
+        n = batch["seeds"] * len(batch["groups"])
+        raise ValueError(f"{run_dir} is a batch run of {n} instances (seeds × groups); "
+                         f"choose one with instance (--instance 0 … {n - 1})")
 
     pearl, env_config = load_run_configs(run_dir)
     _, state = restore_params(run_dir, PegInHoleEnv(env_config), pearl, step=step, best=best,

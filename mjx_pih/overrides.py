@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import typing
 from typing import Any
 
 TRUE, FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
@@ -55,6 +56,15 @@ def _cast(name: str, text: str, like: Any):
     return text
 
 
+def _fixed_length(cls, name: str) -> int | None:
+    """The number of values of a ``tuple[X, X]``-annotated field (None: any or not a tuple)."""
+    hint = typing.get_type_hints(cls).get(name)
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is not tuple or not args or Ellipsis in args:
+        return None
+    return len(args)
+
+
 def apply(config, items: list[str] | dict[str, str]):
     """``config`` with the overrides applied (a dataclass; nested ones through dots)."""
     overrides = parse(items) if isinstance(items, list) else dict(items)
@@ -76,6 +86,10 @@ def apply(config, items: list[str] | dict[str, str]):
             raise ValueError(f"{head} is a group of fields; set one as {head}.FIELD=VALUE")
         else:
             flat[head] = _cast(name, text, value)
+            size = _fixed_length(type(config), head)
+            if size is not None and len(flat[head]) != size:
+                raise ValueError(f"{name} takes {size} values, got {len(flat[head])} "
+                                 f"({text!r})")
     for head, sub in nested.items():
         flat[head] = apply(getattr(config, head), sub)
     return dataclasses.replace(config, **flat)  # the dataclass validates the result

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 
@@ -16,7 +17,8 @@ NOT_CODE = ("benchmarks/results", "*.md")  # edits here leave a run's code as co
 
 def default_commit() -> str:
     """The commit a result names: $MJX_PIH_COMMIT (the device machine has no .git), else this
-    checkout's HEAD, with "+dirty" when tracked files differ from it; "unknown" outside git.
+    checkout's HEAD, with "+dirty" when tracked files differ from it or a Python file is
+    untracked; "unknown" outside git.
     Result files and Markdown do not count: a benchmark that writes into the record leaves
     the code it ran as it was."""
     if os.environ.get("MJX_PIH_COMMIT"):
@@ -27,6 +29,11 @@ def default_commit() -> str:
         dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".",
                                 *(f":(exclude){p}" for p in NOT_CODE)],
                                cwd=ROOT, check=False).returncode
+        # a new module not yet added is code that ran, too
+        dirty = dirty or subprocess.run(
+            ["git", "ls-files", "--others", "--exclude-standard", "--", "*.py",
+             *(f":(exclude){p}" for p in NOT_CODE)],
+            cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
@@ -34,8 +41,9 @@ def default_commit() -> str:
 
 def command_line(program: str, argv) -> str:
     """The command that ran ``program`` (e.g. ``mjx-pih-train``, ``python -m benchmarks.x``)
-    with ``argv`` (None: this process's arguments)."""
-    return " ".join([program, *(sys.argv[1:] if argv is None else argv)])
+    with ``argv`` (None: this process's arguments), each argument quoted as a shell needs."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return " ".join([program, shlex.join(args)]) if args else program
 
 
 def run_header(name: str, command: str, commit: str) -> dict:

@@ -46,6 +46,11 @@ def test_dirty_means_code_not_results(monkeypatch, tmp_path):
     (tmp_path / "benchmarks/results/r.json").write_text('{"a": 1}\n')
     (tmp_path / "README.md").write_text("b\n")
     assert common.default_commit() == head
+    (tmp_path / "benchmarks/results/new.py").write_text("")  # a result folder's: not code
+    assert common.default_commit() == head
+    (tmp_path / "new.py").write_text("y = 1\n")  # untracked code that may have run
+    assert common.default_commit() == head + "+dirty"
+    (tmp_path / "new.py").unlink()
     (tmp_path / "code.py").write_text("x = 2\n")
     assert common.default_commit() == head + "+dirty"
 

@@ -64,3 +64,36 @@ def test_train_cli_sets_any_config_field():
     assert config.latent_size == 5 and config.iterations == preset("smoke").iterations
     assert args.env_config.orientation and args.env_config.yaw_reward is False
     assert args.env_config.camera.pixel_noise_px == 1.0 and args.max_train_s == 60.0
+
+
+@pytest.mark.parametrize("items, message", [
+    (["camera.mount_offset_mm=0,0"], "mount_offset_mm takes 3 values, got 2"),
+    (["camera.focal_px=250"], "focal_px takes 2 values, got 1"),
+    (["ft_noise_std=0.1"], "ft_noise_std takes 2 values, got 1"),
+])
+def test_a_fixed_length_field_takes_its_number_of_values(items, message):
+    with pytest.raises(ValueError, match=message):
+        overrides.apply(EnvConfig(), items)
+    assert overrides.apply(PearlConfig(), ["hidden=8,8,8,8"]).hidden == (8, 8, 8, 8)
+
+
+def test_a_mix_summing_to_one_loads_back_as_stored():
+    """A resume compares the stored config with the given one exactly: normalising a mix
+    twice must not move it (0.7:0.2:0.1 used to come back 0.19999999999999998)."""
+    import dataclasses
+
+    given = overrides.apply(PearlConfig(), ["context_sampling=mixed",
+                                            "context_mix=0.7:0.2:0.1"])
+    assert given.context_mix == (0.7, 0.2, 0.1)
+    again = dataclasses.replace(given, context_mix=list(given.context_mix))
+    assert again.context_mix == given.context_mix
+
+
+@pytest.mark.parametrize("item, flag", [("variant=OP", "--variant"), ("seed=5", "--seed")])
+def test_train_cli_refuses_what_a_flag_sets(item, flag, capsys):
+    """--set variant / seed would train one thing and name the run dir and result another."""
+    from train.cli import parse_args
+
+    with pytest.raises(SystemExit):
+        parse_args(["--preset", "smoke", "--set", item])
+    assert f"with {flag}" in capsys.readouterr().err

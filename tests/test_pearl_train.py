@@ -252,10 +252,13 @@ def _disk_bytes(path):
 
 @pytest.mark.slow
 def test_time_cap_stops_with_a_checkpoint_and_resume_finishes(env, tmp_path):
+    """The cap counts the whole run: a resume with the same cap trains nothing more (as the
+    uninterrupted run would not), one without it finishes."""
     run = str(tmp_path / "capped")
     capped = dataclasses.replace(OPTIONS, max_train_s=1e-9)  # stops after its first iteration
     row = _train(env, TINY, run, options=capped)
     assert row["iteration"] == 1
+    assert _train(env, TINY, run, resume=True, options=capped)["iteration"] == 1
     assert [r["iteration"] for r in metrics_table(run)] == [1]
     row = _train(env, TINY, run, resume=True)
     assert row["iteration"] == TINY.iterations

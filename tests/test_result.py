@@ -27,7 +27,7 @@ from mjx_pih.pearl.loop import (
     restore_params,
     run,
 )
-from mjx_pih.pearl.result import EvalSpec, LearnerEvaluation, run_summary, spec_record
+from mjx_pih.pearl.result import PERIODIC, EvalSpec, LearnerEvaluation, run_summary, spec_record
 from mjx_pih.probe import PointConfig, PointGoalEnv
 
 TINY = PearlConfig(num_train_tasks=4, envs_per_task=2, grad_steps=3, meta_batch=4,
@@ -162,12 +162,17 @@ def test_a_resumed_finished_run_evaluates_afresh_to_the_same_result(env, task_se
     again = run(env, TINY, seeds=SEEDS, train_tasks=task_sets[0], evaluator=evaluation,
                 options=LoopOptions(progress=False, eval_every=SPEC.eval_every),
                 run_dir=run_dir, resume=True)
-    assert again.done == result.done and again.train_s == 0
+    assert again.done == result.done and again.compile_s == 0  # nothing left to train
     fields = evaluation.final(again).fields
     for name, value in final.fields.items():
         if not name.endswith("_s"):
             assert fields[name] == value, name
-    assert run_summary(again)["env_steps_per_s"] is None  # nothing trained in this process
+    # The summary is the whole run's, its earlier rows read back from metrics.csv: the same
+    # evaluations (none where none ran: eval_every 2), seconds and rates.
+    first, resumed = run_summary(result), run_summary(again)
+    assert resumed["history"] == first["history"] and len(first["history"]) < result.done
+    assert again.train_s == pytest.approx(result.train_s)
+    assert resumed["env_steps_per_s"] == pytest.approx(first["env_steps_per_s"])
 
 
 @pytest.mark.slow
@@ -234,3 +239,54 @@ def test_one_instance_without_a_batch_axis(env, task_sets, tmp_path):
     assert fields["best_iteration_per_seed"] == [1 + int(np.argmax(scores))]
     summary = run_summary(result)
     assert summary["seeds"] == 1 and len(summary["history"][0]["train_success"]) == 1
+
+
+def test_rows_read_back_leave_out_what_was_not_measured(tmp_path):
+    """metrics.csv cells of iterations without an evaluation read back as absent keys (not
+    NaN), so the history of a resumed run lists only the evaluations that ran."""
+    from mjx_pih.pearl.loop import _write_rows
+    from mjx_pih.pearl.result import rows_summary
+
+    rows = [{"iteration": 1, "env_steps": 10, "iteration_s": 0.5, "critic_loss": 1.0},
+            {"iteration": 2, "env_steps": 20, "iteration_s": 0.25, "critic_loss": 2.0,
+             **{k: 0.5 for k in PERIODIC}}]
+    _write_rows(str(tmp_path), rows)
+    back = metrics_table(str(tmp_path))
+    assert back == [{k: float(v) for k, v in r.items()} for r in rows]
+    summary = rows_summary(back)
+    assert [h["iteration"] for h in summary["history"]] == [2]
+    assert summary["history"][0]["train_seconds"] == 0.75
+    assert summary["trace"]["critic_loss"] == [1.0, 2.0]
+    assert summary["trace"]["kl"] == [None, None]
+
+
+class _Manager:
+    def __init__(self, steps):
+        self.steps = list(steps)
+
+    def all_steps(self):
+        return list(self.steps)
+
+    def delete(self, step):
+        self.steps.remove(step)
+
+
+class _Saver:
+    def __init__(self, steps, pending=None):
+        self.manager, self.pending = _Manager(steps), pending
+
+
+@pytest.mark.parametrize("best, checkpoints, pending, kept", [
+    ([1, 2, 3], [2], None, [2, 3]),  # a resume from 2 restores best 2; 3 may yet be kept
+    ([1, 3, 7], [5, 10], None, [3, 7]),  # from 5: best 3; from 10: best 7
+    ([1, 2], [], None, [1, 2]),  # no checkpoint yet: nothing is known to be unneeded
+    ([1, 2, 6], [5], 6, [1, 2, 6]),  # a save in progress: left for the next iteration
+    ([4], [5, 10], None, [4]),
+])
+def test_best_snapshots_are_kept_while_a_checkpoint_may_resume_to_them(best, checkpoints,
+                                                                       pending, kept):
+    from mjx_pih.pearl.loop import _prune_best
+
+    best_saver = _Saver(best, pending)
+    _prune_best(best_saver, _Saver(checkpoints))
+    assert best_saver.manager.all_steps() == kept

@@ -183,3 +183,49 @@ def test_train_with_seeds_writes_a_batch_run_that_restores_per_instance(env, tas
         assert int(best.grad_steps) % TINY.grad_steps == 0 and int(best.grad_steps) > 0
     with pytest.raises(ValueError, match="instance=2"):
         restore_params(run_dir, env, TINY, tasks, instance=2)
+
+
+class _Killed(Exception):
+    """Stands for a kill after an iteration's saves (the loop seals what it wrote)."""
+
+
+def _scripted(scores):
+    """An evaluator whose per-instance score at iteration i is ``scores[i]`` (the best
+    snapshot's choice then known in advance)."""
+    from mjx_pih.pearl.loop import Evaluator
+
+    def build(trainer, instances):
+        def evaluate(params, iteration, last):
+            return {"train_success": np.asarray(scores[iteration], float)}
+        return Evaluator(evaluate, "train_success")
+    return build
+
+
+def test_a_best_snapshot_saved_after_the_last_checkpoint_is_not_lost(env, tasks, tmp_path):
+    """Killed after a best snapshot newer than the last checkpoint: the resume restores the
+    best as of that checkpoint (instance 0's from iteration 1, which a later save of
+    instance 1's would otherwise have replaced on disk) and ends as the uninterrupted run."""
+    scores = {1: [5, 1], 2: [1, 2], 3: [1, 3], 4: [0, 0]}
+    config = dataclasses.replace(TINY, iterations=4)
+    options = dataclasses.replace(QUIET, checkpoint_every=2)
+
+    def go(run_dir, resume=False, progress=None):
+        return run(env, config, seeds=2, train_tasks=tasks, options=options, run_dir=run_dir,
+                   resume=resume, evaluator=_scripted(scores), progress=progress)
+
+    full = go(str(tmp_path / "full"))
+    np.testing.assert_array_equal(full.best.iteration, [1, 3])
+
+    def kill_at_3(p):
+        if p.iteration == 3:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        go(str(tmp_path / "cut"), progress=kill_at_3)
+    resumed = go(str(tmp_path / "cut"), resume=True)
+    np.testing.assert_array_equal(resumed.best.iteration, [1, 3])
+    for a, b in zip(_leaves(full.best.tree), _leaves(resumed.best.tree)):
+        np.testing.assert_array_equal(a, b)
+    # the run's training seconds: the resumed process's iterations and the earlier ones
+    assert resumed.train_s == pytest.approx(sum(r["iteration_s"] for r in resumed.rows))
+    assert [r["iteration"] for r in resumed.rows] == [1, 2, 3, 4]

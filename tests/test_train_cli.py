@@ -65,6 +65,18 @@ def test_a_run_writes_its_result_and_exports_each_seeds_best(tmp_path, capsys):
         assert manifest["checkpoint"] == "best" and manifest["instance"] == i
         assert manifest["iteration"] == result["best_iteration_per_seed"][i]
         assert manifest["test_success"] == result["best_test_success_per_seed"][i]
+    # mjx-pih-export of a batch run: one instance, named, or a clear refusal
+    from train.export_cli import main as export_main
+
+    assert export_main(["--run-dir", str(run_dir), "--out", str(tmp_path / "x"),
+                        "--best"]) == 2
+    assert "batch run of 2 instances" in capsys.readouterr().err
+    assert export_main(["--run-dir", str(run_dir), "--out", str(tmp_path / "x"), "--best",
+                        "--instance", "1"]) == 0
+    with np.load(tmp_path / "x" / PARAMS_FILE) as a, np.load(export / "seed1" / PARAMS_FILE) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            np.testing.assert_array_equal(a[name], b[name])
 
 
 def test_the_evaluation_defaults_to_the_presets_and_flags_override_it():

@@ -91,8 +91,9 @@ def parse_args(argv=None):
                         help="EnvConfig fields, e.g. yaw_reward=false camera.pixel_noise_px=1")
     parser.add_argument("--max-train-s", type=float, default=None,
                         help="stop (evaluated, with a checkpoint) after the iteration that "
-                             "passes this many training seconds (compile and evaluations "
-                             "excluded); --resume continues")
+                             "passes this many training seconds of the run, a resume's "
+                             "earlier ones included (compile and evaluations excluded); "
+                             "--resume with a larger cap continues")
     parser.add_argument("--export", default=None, metavar="DIR",
                         help="export params for the NumPy runner into DIR (a batch: "
                              "DIR/seed<i>)")
@@ -114,6 +115,13 @@ def parse_args(argv=None):
               "latent_size": 5 if args.env_variant == "orientation" else 2}
     if args.iterations is not None:
         fields["iterations"] = args.iterations
+    try:
+        named = overrides.parse(args.set)
+    except ValueError as err:
+        parser.error(f"--set: {err}")
+    for name, flag in (("variant", "--variant"), ("seed", "--seed")):
+        if name in named:  # the flag also names the run dir and the result
+            parser.error(f"--set: set the {name} with {flag}")
     try:
         config = overrides.apply(preset(args.preset, **fields), args.set)
     except ValueError as err:  # bad values answer before any compile
@@ -186,13 +194,7 @@ def main(argv=None) -> int:
     from mjx_pih import provenance
     from mjx_pih import tasks as tasks_lib
     from mjx_pih.env import PegInHoleEnv
-    from mjx_pih.pearl.result import (
-        TRACED,
-        LearnerEvaluation,
-        history_entry,
-        run_summary,
-        trace_value,
-    )
+    from mjx_pih.pearl.result import LearnerEvaluation, rows_summary, run_summary
 
     t_start = time.perf_counter()  # the wall clock: env, compiles, training, evaluations
     env = PegInHoleEnv(args.env_config)
@@ -210,23 +212,20 @@ def main(argv=None) -> int:
           f"tasks={config.num_train_tasks}×{config.envs_per_task} envs, "
           f"{config.iterations} iterations (grad_steps={config.grad_steps}), "
           f"device={header['device']}, run dir {args.run_dir}", flush=True)
-    # This process's periodic evaluations and trace (the final record: the whole run's).
-    history, trace = [], {k: [] for k in TRACED}
 
     def progress(p):
         print(loop.progress_line(p), flush=True)
-        for k in TRACED:
-            trace[k].append(trace_value(p.row, k))
         if "train_success" in p.row:
             m = p.row
-            history.append(history_entry(m, p.train_s))
             print(f"  eval @ {p.iteration}: train {_rounded(m['train_success'])} test "
                   f"{_rounded(m['test_success'])} (mean actions: train "
                   f"{_rounded(m['train_success_mean_actions'])}); paper test on training "
                   f"tasks: return {_rounded(m['train_paper_return'], 4)}", flush=True)
-            # A partial record, so a run killed later still leaves what it measured.
-            _write(args, {**header, **about, "compile_s": p.compile_s, "history": history,
-                          "trace": trace})
+            # A partial record of the whole run so far (a resume's earlier iterations
+            # included), so a run killed later still leaves what it measured.
+            _write(args, {**header, **about, "iterations_done": p.iteration,
+                          "compile_s": p.compile_s, "train_s": p.train_s,
+                          **rows_summary(p.rows)})
 
     options = loop.LoopOptions(checkpoint_every=args.checkpoint_every,
                                eval_every=args.eval_every, max_train_s=args.max_train_s)

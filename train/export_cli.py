@@ -28,7 +28,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     which.add_argument("--step", type=bounded_int(0, 2**62), default=None,
                        help="checkpoint (default: latest)")
     which.add_argument("--best", action="store_true",
-                       help="the best snapshot (highest training-task success) instead")
+                       help="the best snapshot (by the run's selection score, training "
+                            "tasks only) instead")
+    parser.add_argument("--instance", type=bounded_int(0, 2**31), default=None,
+                        help="which instance of a batch run (mjx-pih-train --seeds N): "
+                             "0 … N-1 (the first group's seeds, then the next group's)")
     args = parser.parse_args(argv)
     if args.sign is not None:
         if args.run_dir is not None or args.out is not None:
@@ -70,7 +74,7 @@ def main(argv=None) -> int:
 
     try:
         manifest = export_run(args.run_dir, args.out, args.sensor, args.step, args.best,
-                              overwrite=args.force)
+                              overwrite=args.force, instance=args.instance)
     except (FileNotFoundError, ValueError) as err:
         print(f"mjx-pih-export: error: {err}", file=sys.stderr)
         return 2

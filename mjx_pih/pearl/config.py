@@ -164,8 +164,11 @@ class PearlConfig:
             raise ValueError(f"context_mix must be {len(CONTEXT_KINDS)} non-negative weights "
                              f"of {CONTEXT_KINDS} with a positive sum ('w:p:o'), got "
                              f"{self.context_mix!r}")
-        # a tuple (hashable, as JSON gives a list back) of plain floats summing to 1
-        object.__setattr__(self, "context_mix", tuple(float(x) for x in mix / mix.sum()))
+        # a tuple (hashable, as JSON gives a list back) of plain floats summing to 1; a mix
+        # that sums to 1 already is kept as given, so loading a stored config gives it back
+        if abs(mix.sum() - 1.0) > 1e-9:
+            mix = mix / mix.sum()
+        object.__setattr__(self, "context_mix", tuple(float(x) for x in mix))
         if self.concurrent_collection and self.posterior_episodes != self.prior_episodes:
             raise ValueError("concurrent_collection needs posterior_episodes == "
                              f"prior_episodes, got {self.posterior_episodes} and "

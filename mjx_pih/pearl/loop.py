@@ -426,7 +426,7 @@ class _Sealer:
     checkpoint without checksums, which a resume skips as unfinished.
     """
 
-    def __init__(self, directory: str, max_to_keep: int):
+    def __init__(self, directory: str, max_to_keep: int | None):
         self.directory, self.pending = directory, None
         self.manager = ocp.CheckpointManager(
             directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep))
@@ -475,9 +475,10 @@ class LoopOptions:
     progress: bool = True
     """Print a progress line per iteration."""
     max_train_s: float | None = None
-    """Stop after the iteration that passes this many training seconds (the iterations' own
-    time: compile, evaluation and checkpoint writes excluded), evaluated and with a
-    checkpoint, so ``--resume`` continues where the cap stopped it."""
+    """Stop after the iteration that passes this many training seconds of the run (the
+    iterations' own time, a resume's earlier iterations included: compile, evaluation and
+    checkpoint writes excluded), evaluated and with a checkpoint; a resume with a larger cap
+    continues where it stopped, and a resume with the same cap trains nothing more."""
     fault_at_iteration: int | None = None
     """Testing only: poison the params with NaN after this iteration."""
 
@@ -535,13 +536,15 @@ class Progress(NamedTuple):
     iteration: int
     total: int
     start: int  # the iteration this process began at (a resume's checkpoint)
-    train_s: float  # training seconds so far in this process (compile and evaluation excluded)
+    train_s: float  # training seconds of the run so far (a resume's earlier iterations
+    # included; compile and evaluation excluded)
     elapsed_s: float  # wall seconds since the loop began (everything included)
     env_steps_per_s: float  # of this iteration, per instance
     compile_s: float  # the iteration's compile (0 if nothing was left to train)
     eval_s: float  # evaluation seconds so far in this process
     row: dict[str, Any]  # this iteration's metrics (and evaluation, if one ran)
     state: Any  # the TrainingState after this iteration (for analyses of the buffers)
+    rows: list[dict[str, Any]]  # the run's rows so far (a resume's earlier ones included)
 
 
 class RunResult(NamedTuple):
@@ -560,8 +563,13 @@ class RunResult(NamedTuple):
     """The groups' names (variants, sweep points, or the config's variant)."""
     done: int
     train_s: float
+    """Training seconds of the whole run (a resume's earlier iterations included)."""
     compile_s: float
+    """This process's compile (0 where it trained nothing)."""
     eval_s: float
+    """This process's evaluation seconds during training."""
+    capped: bool = False
+    """The time cap stopped the run before its last iteration."""
 
     @property
     def params(self):
@@ -782,7 +790,9 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
     best = BestSnapshot(_snapshot_of(state), instances) if ev is not None else None
     saver = best_saver = None
     if run_dir is not None:
-        saver, best_saver = _Sealer(ckpt_dir, options.max_to_keep), _Sealer(best_dir, 1)
+        # Best snapshots are pruned by _prune_best, not by orbax: one that a kept checkpoint
+        # may resume to must outlive the next one's save.
+        saver, best_saver = _Sealer(ckpt_dir, options.max_to_keep), _Sealer(best_dir, None)
         # A best snapshot from past the resumed checkpoint belongs to the lost part of the run.
         for s in best_saver.manager.all_steps():
             if s > start:
@@ -793,18 +803,27 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
     progress = progress or (lambda p: say(progress_line(p)))
 
     args = (state,) if codes is None and hypers is None else (state, codes, hypers)
+    # The cap counts the whole run, so a resume after a kill ends where an uninterrupted
+    # run would have.
+    train_s = float(sum(r["iteration_s"] for r in rows))
+    capped = (options.max_train_s is not None and train_s > options.max_train_s
+              and start < config.iterations)
+    if capped:
+        say(f"the {options.max_train_s:.0f} s time cap was reached at iteration {start} "
+            f"({train_s:.0f} s trained): nothing more to train; a larger --max-train-s "
+            "continues", force=True)
     compile_s = 0.0
-    if start < config.iterations:
+    if start < config.iterations and not capped:
         say("compiling the training iteration ...")
         t0 = time.perf_counter()
         compiled = step.lower(*args).compile()
         compile_s = time.perf_counter() - t0
         say(f"compiled in {compile_s:.1f} s")
     t_loop = time.perf_counter()
-    train_s = eval_s = 0.0
+    eval_s = 0.0
     done = start
     try:
-        for i in range(start, config.iterations):
+        for i in range(start, start if capped else config.iterations):
             t0 = time.perf_counter()
             new_state, metrics = compiled(state, *args[1:])
             metrics = jax.device_get(metrics)
@@ -843,15 +862,16 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
                     saver.save(done, state)
                 saver.poll()
                 best_saver.poll()
+                _prune_best(best_saver, saver)
             previous = rows[-2]["env_steps"] if len(rows) > 1 else 0
             progress(Progress(done, config.iterations, start, train_s,
                               time.perf_counter() - t_loop,
                               (row["env_steps"] - previous) / max(iteration_s, 1e-9),
-                              compile_s, eval_s, row, state))
-            if capped:
+                              compile_s, eval_s, row, state, rows))
+            if capped and done < config.iterations:
                 say(f"stopped after iteration {done}: the {options.max_train_s:.0f} s time "
-                    "cap" + ("; resume continues from its checkpoint" if run_dir else ""),
-                    force=True)
+                    "cap" + ("; a resume with a larger cap continues from its checkpoint"
+                             if run_dir else ""), force=True)
                 break
     finally:
         for sealer in (saver, best_saver):
@@ -865,7 +885,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
             writer.close()
     jax.block_until_ready(state)
     return RunResult(policy_factory(trainer), trainer, state, best, rows, names, done,
-                     train_s, compile_s, eval_s)
+                     train_s, compile_s, eval_s, capped and done < config.iterations)
 
 
 def _first(x) -> int:
@@ -901,14 +921,34 @@ def _resume(run_dir, ckpt_dir, best_dir, state, options):
         _log(options, f"skipped {_skipped_note(skipped)}; moved to {', '.join(moved)}",
              force=True)
     _log(options, f"resumed from iteration {start} in {ckpt_dir}", force=bool(skipped))
-    best_steps = _steps(best_dir)
-    bad = [(s, r) for s in best_steps if s <= start and not _legacy(best_dir, best_steps)
+    best_steps = [s for s in _steps(best_dir) if s <= start]
+    bad = [(s, r) for s in best_steps if not _legacy(best_dir, best_steps)
            and (r := verify_checkpoint(os.path.join(best_dir, str(s))))]
+    # Only the newest at or before the checkpoint is the best of the run up to it.
+    intact = not best_steps or best_steps[-1] not in {s for s, _ in bad}
     if bad:
         moved = _set_aside(run_dir, best_dir, bad)
         _log(options, "best snapshot " + "; ".join(f"{s} {r}" for s, r in bad) +
-             f"; moved to {', '.join(moved)}; the next evaluation chooses anew", force=True)
-    return start, state, not bad
+             f"; moved to {', '.join(moved)}" +
+             ("" if intact else "; the next evaluation chooses anew"), force=True)
+    return start, state, intact
+
+
+def _prune_best(best_saver: _Sealer, saver: _Sealer) -> None:
+    """Delete the best snapshots no kept checkpoint can resume to: those older than the
+    newest one at or before the oldest checkpoint on disk (a resume from checkpoint c
+    restores the newest best snapshot at or before c)."""
+    if best_saver.pending is not None:
+        return
+    checkpoints = saver.manager.all_steps()
+    if not checkpoints:
+        return
+    floor = min(checkpoints)
+    steps = sorted(best_saver.manager.all_steps())
+    kept = [s for s in steps if s <= floor][-1:]
+    for s in steps:
+        if s < floor and s not in kept:
+            best_saver.manager.delete(s)
 
 
 def _restore_best(best: BestSnapshot, manager, rows, select: str) -> None:
@@ -1058,7 +1098,8 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
     batch = run_batch(run_dir)
     if batch is None:
         if instance is not None:
-            raise ValueError(f"{run_dir} is a run of one instance; pass instance=None")
+            raise ValueError(f"{run_dir} is a run of one instance: there is no instance to "
+                             "choose")
         abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     else:
         instances = batch["seeds"] * len(batch["groups"])
@@ -1131,8 +1172,8 @@ def _read_rows(run_dir, upto):
     if not os.path.exists(path) or upto == 0:
         return []
     with open(path, newline="") as f:
-        rows = [{k: float(v) if v != "" else float("nan") for k, v in r.items()}
-                for r in csv.DictReader(f)]
+        # an empty cell: not measured at that iteration (no key, as in the run's own rows)
+        rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
     return [r for r in rows if r["iteration"] <= upto]
 
 

@@ -317,28 +317,35 @@ def history_entry(row, train_seconds: float) -> dict[str, Any]:
             **{k: np.atleast_1d(np.asarray(row[k])).tolist() for k in PERIODIC}}
 
 
-def run_summary(run: RunResult) -> dict[str, Any]:
-    """A run's iterations, timings, step counts and rates (all instances), periodic
-    evaluations (``history``) and traced metrics (``trace``), the whole run's: a resume's
-    earlier rows come from its metrics.csv."""
-    instances = int(np.size(run.state.env_steps))
-    env_steps = int(np.asarray(run.state.env_steps).reshape(-1)[0]) * instances
-    grad_steps = int(np.asarray(run.state.grad_steps).reshape(-1)[0]) * instances
+def rows_summary(rows) -> dict[str, Any]:
+    """The periodic evaluations (``history``, each with the training seconds up to it) and
+    the traced metrics (``trace``) of a run's rows (``RunResult.rows``, ``Progress.rows``)."""
     history, seconds = [], 0.0
-    for r in run.rows:
+    for r in rows:
         seconds += r["iteration_s"]
         if PERIODIC[0] in r:
             history.append(history_entry(r, seconds))
+    return {"history": history,
+            "trace": {k: [trace_value(r, k) for r in rows] for k in TRACED}}
+
+
+def run_summary(run: RunResult) -> dict[str, Any]:
+    """A run's iterations, timings, step counts and rates (all instances), periodic
+    evaluations (``history``) and traced metrics (``trace``), the whole run's: a resume's
+    earlier rows come from its metrics.csv (compile_s: this process's)."""
+    instances = int(np.size(run.state.env_steps))
+    env_steps = int(np.asarray(run.state.env_steps).reshape(-1)[0]) * instances
+    grad_steps = int(np.asarray(run.state.grad_steps).reshape(-1)[0]) * instances
     return {
         "iterations_done": run.done,
+        "stopped_by_time_cap": run.capped,
         "seeds": instances,
         "compile_s": run.compile_s,
         "train_s": run.train_s,
         "env_steps_all_seeds": env_steps,
         "grad_steps_all_seeds": grad_steps,
-        # None where this process trained nothing (a resume of a finished run)
+        # the whole run's steps over its training seconds (None: no iteration was trained)
         "env_steps_per_s": env_steps / run.train_s if run.train_s else None,
         "grad_steps_per_s": grad_steps / run.train_s if run.train_s else None,
-        "history": history,
-        "trace": {k: [trace_value(r, k) for r in run.rows] for k in TRACED},
+        **rows_summary(run.rows),
     }
