@@ -124,3 +124,8 @@ class OODConfig:
                 f"OODConfig.step_budget={self.step_budget} leaves no round: exploration takes "
                 f"{explore_steps} steps and a round samples={self.samples}")
         return (self.step_budget - explore_steps) // self.samples
+
+    def total_steps(self, explore_steps: int) -> int:
+        """Cumulative steps of the whole loop: the exploration and every full round of N
+        (at most ``step_budget``: a part round is not run)."""
+        return explore_steps + self.rounds(explore_steps) * self.samples

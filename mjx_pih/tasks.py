@@ -118,7 +118,7 @@ def ood_adaptation_tasks(
       radius_mm: ``(len(radii_mm) * per_radius,)`` the radius of each task.
     """
     radii = np.asarray(radii_mm, dtype=np.float64)
-    if np.any(radii <= config.train_offset_mm) or np.any(radii > config.max_offset_mm):
+    if not np.all((radii > config.train_offset_mm) & (radii <= config.max_offset_mm)):  # NaN too
         raise ValueError(
             f"OOD adaptation radii must lie in ({config.train_offset_mm}, "
             f"{config.max_offset_mm}] mm; got {radii_mm}")

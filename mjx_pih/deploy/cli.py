@@ -153,6 +153,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                              "ft_tare, the setting its data was collected with, else 0)")
     parser.add_argument("--frames", default=None, help="save annotated frames into DIR")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
+    parser.add_argument("--continue-after-stop", action="store_true",
+                        help="with --robot: go on to the next episode after a safety stop "
+                             "(default: the run ends there, its record written)")
     parser.add_argument("--privileged-m", action="store_true",
                         help="diagnosis: feed m from the simulator's true hole, not the camera")
     parser.add_argument("--missed-m", choices=["auto", "zero", "skip"], default="auto",
@@ -262,8 +265,9 @@ def load_robot(spec: str, options: dict):
         raise ValueError(f"--robot {spec}: {name} is not a class or factory")  # noqa: TRY004
     try:
         robot = factory(**options)
-    except (TypeError, ValueError) as err:  # bad options, named by the robot's own check
-        raise ValueError(f"--robot {spec}: {name}(**{options}) failed: {err}") from None
+    except (TypeError, ValueError, OSError) as err:  # bad options, or no connection
+        raise ValueError(f"--robot {spec}: {name}(**{options}) failed: "
+                         f"{type(err).__name__}: {err}") from None
     missing = missing_members(robot)
     if missing:
         raise ValueError(f"--robot {spec}: {name} lacks the Robot protocol's {missing}")
@@ -292,10 +296,11 @@ def main(argv=None, make_robot=None) -> int:
     from mjx_pih.deploy.robot import SafeRobot, SafetyStop
     from mjx_pih.deploy.runner import PearlPolicy
     from mjx_pih.deploy.session import (
-        TrialResult,
+        RETURN_TOLERANCE,
         check_deployable,
         check_sensors,
         missed_m_for,
+        return_to_start,
         run_trial,
         setup_from_manifest,
         sparse_reward_levels,
@@ -331,7 +336,8 @@ def main(argv=None, make_robot=None) -> int:
         ood_config = None
         if args.ood:  # every OOD setting checked here, before the robot exists
             ood_config, tasks = _ood_setup(args, manifest)
-            args.steps = ood_config.step_budget
+            # the steps the JAX loop counts: exploration and full rounds (no part round)
+            args.steps = ood_config.total_steps(int(manifest["episode_length"]))
         else:
             args.steps = 150 if args.steps is None else args.steps
             tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
@@ -345,7 +351,6 @@ def main(argv=None, make_robot=None) -> int:
               "signature", file=sys.stderr)
     missed = missed_m_for(manifest) if args.missed_m == "auto" else args.missed_m
     motion = "privileged" if args.privileged_m else "camera"
-    from mjx_pih.deploy import vision
 
     try:
         if make_robot is not None:
@@ -357,6 +362,7 @@ def main(argv=None, make_robot=None) -> int:
         else:
             robot = default_robot(env_config, args.seed, camera=camera, shape=args.shape)
         check_sensors(manifest, robot)  # before the first reset or move
+        _check_robot(robot, manifest, args.privileged_m)
         setup = setup_from_manifest(manifest, robot.geometry)
     except ValueError as err:
         print(f"mjx-pih-deploy: error: {err}", file=sys.stderr)
@@ -368,70 +374,73 @@ def main(argv=None, make_robot=None) -> int:
 
     results, stops, mean_paths = [], [], []
     t_start = time.perf_counter()
-    for episode, task in enumerate(tasks):
-        robot.reset(task)
-
-        def on_step(t, info, episode=episode):
-            if not args.quiet and sparse:
-                p = info["pose"] / MM
-                print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
-                      f"{p[2]:+6.2f}) mm  r {info['r'] / MM:+6.2f} mm"
-                      f"{'  INSERTED' if info['success'] else ''}", flush=True)
-            elif not args.quiet and force:
-                p, f = info["pose"] / MM, info["wrench"]
-                print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
-                      f"{p[2]:+6.2f}) mm  F ({f[0]:+5.2f}, {f[1]:+5.2f}, {f[2]:+5.2f}) N"
-                      f"{'  INSERTED' if info['success'] else ''}", flush=True)
-            elif not args.quiet:
-                p = info["pose"] / MM
-                print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
-                      f"{p[2]:+6.2f}) mm  m {info['m'] / MM:+5.2f} mm  "
-                      f"{'hole seen' if info['detection'].valid else 'hole hidden'}"
-                      f"{'  INSERTED' if info['success'] else ''}", flush=True)
-            if args.frames:
-                import cv2
-
-                frame = vision.draw(info["image"], info["detection"])
-                cv2.imwrite(os.path.join(args.frames, f"ep{episode:03d}_{t + 1:04d}.png"),
-                            frame[:, :, ::-1])
-
-        trial_seed = args.seed * 1000 + episode
-        adapter = (OODAdapter(policy, ood_config, setup.episode_length, seed=trial_seed)
-                   if ood_config is not None else None)
-        try:
-            result = run_trial(policy, safe, setup, mode, args.steps, seed=trial_seed,
-                               on_step=on_step, motion=motion, missed=missed,
-                               adapter=adapter, ft_tare=ft_tare if force else 0)
-            stop = None
-        except SafetyStop as err:  # the robot was halted; the episode counts as failed
-            result = TrialResult(False, args.steps, 0, 0.0 if camera else None, 0.0, 0.0)
-            stop = str(err)
-            print(f"  SAFETY STOP: {err}", flush=True)
-        results.append(result)
-        stops.append(stop)
-        mean_paths.append(None if adapter is None else np.asarray(adapter.mean_path).tolist())
-        print(f"episode {episode + 1}/{args.episodes}: hole ({task[0] / MM:+.2f}, "
-              f"{task[1] / MM:+.2f}) mm  {'success' if result.success else 'FAILED'} after "
-              f"{result.steps} steps"
-              + (f", hole seen in {result.detected:.0%} of moves" if camera else ""),
-              flush=True)
+    aborted = None
+    try:
+        for episode, task in enumerate(tasks):
+            if episode and args.robot is not None and stops[-1] is None:
+                # a real arm: out of the hole in bounded moves before its own reset
+                return_to_start(safe, setup.start,
+                                tolerance=getattr(robot, "return_tolerance", RETURN_TOLERANCE))
+            robot.reset(task)
+            on_step = _step_printer(args, episode, sparse, force)
+            trial_seed = args.seed * 1000 + episode
+            adapter = (OODAdapter(policy, ood_config, setup.episode_length, seed=trial_seed)
+                       if ood_config is not None else None)
+            try:
+                result = run_trial(policy, safe, setup, mode, args.steps, seed=trial_seed,
+                                   on_step=on_step, motion=motion, missed=missed,
+                                   adapter=adapter, ft_tare=ft_tare if force else 0)
+                stop = None
+            except SafetyStop as err:  # the robot was halted; the episode counts as failed
+                result = err.partial
+                stop = str(err)
+                print(f"  SAFETY STOP: {err}", flush=True)
+            results.append(result)
+            stops.append(stop)
+            mean_paths.append(None if adapter is None else
+                              np.asarray(adapter.mean_path).tolist())
+            print(f"episode {episode + 1}/{args.episodes}: hole ({task[0] / MM:+.2f}, "
+                  f"{task[1] / MM:+.2f}) mm  {'success' if result.success else 'FAILED'} after "
+                  f"{result.steps} steps"
+                  + (f", hole seen in {result.detected:.0%} of moves"
+                     if camera and result.detected is not None else "")
+                  + ("  (NOT in the hole by the simulation's check)"
+                     if result.success and result.inserted is False else ""), flush=True)
+            if stop is not None and args.robot is not None and not args.continue_after_stop:
+                aborted = (f"safety stop in episode {episode + 1}; a robot of --robot is not "
+                           "driven on after one (--continue-after-stop)")
+                break
+    except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 -- stop the robot, keep the record
+        _halt(robot)
+        aborted = f"{type(err).__name__} in episode {len(results) + 1}: {err}"
+        print(f"mjx-pih-deploy: error: {aborted}; the robot was told to stop", file=sys.stderr)
+    if aborted is not None and not results:
+        print("mjx-pih-deploy: no episode finished; nothing to record", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - t_start
     success = np.array([r.success for r in results])
     steps = np.array([r.steps for r in results])
-    total_steps = int(steps.sum())
+    total_steps = max(int(steps.sum()), 1)
+    inserted = [r.inserted for r in results]
+    verified = all(i is not None for i in inserted)
+    detected = [r.detected for r in results if r.detected is not None]
     summary = {
         # the NumPy runner and the simulated robot run on this host's CPU
         "device": "cpu", "host": platform.node(), "platform": platform.platform(),
         "commit": provenance.default_commit(),
-        "command": " ".join(["mjx-pih-deploy", *(sys.argv[1:] if argv is None else argv)]),
+        "command": provenance.command_line("mjx-pih-deploy", argv),
+        "complete": aborted is None,
+        "aborted": aborted,
         "export_dir": os.path.abspath(args.export_dir),
         "export_signed": export_format.is_signed(manifest),
         "variant": manifest["variant"], "sensor": manifest["sensor"], "shape": args.shape,
         "robot": args.robot or f"{type(robot).__module__}:{type(robot).__name__}",
         "robot_sensors": sorted(robot.sensors),
         "robot_geometry": dataclasses.asdict(robot.geometry),
-        "tasks": args.tasks, "episodes": args.episodes,
-        "steps": args.steps, "mode": mode, "seed": args.seed,
+        "tasks": None if ood_config is not None else args.tasks,
+        "episodes": len(results),
+        "steps": args.steps, "mode": None if ood_config is not None else mode,
+        "seed": args.seed,
         "motion": "F/T" if force else "sparse success r" if sparse else motion,
         # the two values of OP's context reward (metres of the trained r), else None
         "sparse_reward": (sparse_reward_levels(setup)._asdict() if sparse else None),
@@ -439,20 +448,26 @@ def main(argv=None, make_robot=None) -> int:
         "missed_m": missed if camera else None,
         "ood": (None if ood_config is None else
                 {"radius_mm": args.ood_radius_mm, **dataclasses.asdict(ood_config)}),
+        # as the robot measures it: the tip at the success depth (forward kinematics)
         "success_rate": float(success.mean()),
+        # successes that the simulation confirms as insertions (None: no ground truth)
+        "inserted_rate": (float(np.mean([s and bool(i) for s, i in zip(success, inserted)]))
+                          if verified else None),
+        "false_successes": (sum(bool(s) and not i for s, i in zip(success, inserted))
+                            if verified else None),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
-        "detected_fraction": (float(np.mean([r.detected for r in results])) if camera
-                              else None),
+        # the mean over episodes of each one's fraction of moves with both features seen
+        "detected_fraction": float(np.mean(detected)) if camera and detected else None,
         "safety_stops": sum(s is not None for s in stops),
         "runner_ms_per_step": 1e3 * sum(r.runner_s for r in results) / total_steps,
-        "vision_ms_per_frame": 1e3 * sum(r.vision_s for r in results) / total_steps,
+        "vision_ms_per_frame": (1e3 * sum(r.vision_s for r in results) / total_steps
+                                if camera else None),
         "wall_clock_s": wall,
         "m_agreement": _agreement_split(results),
         "per_episode": [{"task_mm": (t[:2] / MM).tolist(), **r._asdict(), "safety_stop": s,
                          "m_agreement": r.m_agreement.summary() if r.m_agreement else None,
                          **({"posterior_mean_path": path} if path is not None else {})}
-                        for t, r, s, path in zip(tasks, results, stops, mean_paths,
-                                                 strict=True)],
+                        for t, r, s, path in zip(tasks, results, stops, mean_paths)],
     }
     print(f"success {success.sum()}/{len(success)} ({success.mean():.0%}) within {args.steps} "
           f"steps on {args.tasks} tasks{' with F/T only' if force else ''}"
@@ -460,6 +475,9 @@ def main(argv=None, make_robot=None) -> int:
           f"{summary['runner_ms_per_step']:.3f} ms/step"
           + (f", detection {summary['vision_ms_per_frame']:.1f} ms/frame" if camera else "")
           + f"; {wall:.0f} s")
+    if verified:
+        print(f"inserted by the simulation's check: {summary['inserted_rate']:.0%} "
+              f"({summary['false_successes']} false successes)")
     if summary["m_agreement"]:
         summed = summary["m_agreement"]["all"]["summed_m"]
         seen = summed["detected"]["steps"]
@@ -476,7 +494,63 @@ def main(argv=None, make_robot=None) -> int:
                   f"follows\n{text}", file=sys.stderr)
             return 1
         print(f"wrote {args.out}")
-    return 0
+    return 0 if aborted is None else 1
+
+
+def _check_robot(robot, manifest: dict, privileged_m: bool) -> None:
+    """What the session needs of this robot and cannot get, refused before any move."""
+    from mjx_pih.deploy.robot import RobotGeometry
+
+    if not isinstance(getattr(robot, "geometry", None), RobotGeometry):
+        raise ValueError(f"{type(robot).__name__}.geometry must be a RobotGeometry (the peg, "  # noqa: TRY004
+                         f"hole and camera as data), got {getattr(robot, 'geometry', None)!r}")
+    if privileged_m and not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError(f"--privileged-m needs a simulated robot (privileged_motion_terms); "
+                         f"{type(robot).__name__} has none")
+    floor_mm = -1e3 * float(manifest["workspace_low"][2])
+    if robot.geometry.success_depth_mm > floor_mm:
+        raise ValueError(f"the robot's success depth ({robot.geometry.success_depth_mm} mm) "
+                         f"lies below the export's workspace floor ({floor_mm:g} mm): no "
+                         "trial could succeed")
+
+
+def _halt(robot) -> None:
+    """Tell the robot to stop after an error (a second error there changes nothing)."""
+    try:
+        robot.stop()
+    except Exception as err:  # noqa: BLE001 -- reported; the first error is the one to raise
+        print(f"mjx-pih-deploy: robot.stop() failed too: {type(err).__name__}: {err}",
+              file=sys.stderr)
+
+
+def _step_printer(args, episode: int, sparse: bool, force: bool):
+    """The per-step progress line (and frame) of an episode, as ``run_trial``'s on_step."""
+    from mjx_pih.deploy import vision
+
+    def on_step(t, info):
+        if not args.quiet and sparse:
+            p = info["pose"] / MM
+            print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
+                  f"{p[2]:+6.2f}) mm  r {info['r'] / MM:+6.2f} mm"
+                  f"{'  INSERTED' if info['success'] else ''}", flush=True)
+        elif not args.quiet and force:
+            p, f = info["pose"] / MM, info["wrench"]
+            print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
+                  f"{p[2]:+6.2f}) mm  F ({f[0]:+5.2f}, {f[1]:+5.2f}, {f[2]:+5.2f}) N"
+                  f"{'  INSERTED' if info['success'] else ''}", flush=True)
+        elif not args.quiet:
+            p = info["pose"] / MM
+            print(f"  ep {episode} step {t + 1:3d}: tip ({p[0]:+6.2f}, {p[1]:+6.2f}, "
+                  f"{p[2]:+6.2f}) mm  m {info['m'] / MM:+5.2f} mm  "
+                  f"{'hole seen' if info['detection'].valid else 'hole hidden'}"
+                  f"{'  INSERTED' if info['success'] else ''}", flush=True)
+        if args.frames:
+            import cv2
+
+            frame = vision.draw(info["image"], info["detection"])
+            cv2.imwrite(os.path.join(args.frames, f"ep{episode:03d}_{t + 1:04d}.png"),
+                        frame[:, :, ::-1])
+    return on_step
 
 
 if __name__ == "__main__":

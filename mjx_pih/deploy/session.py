@@ -40,11 +40,16 @@ class TrialResult(NamedTuple):
     success: bool
     steps: int  # cumulative adaptation steps until success (or max_steps)
     posterior_updates: int
-    detected: float | None  # fraction of steps whose camera m had both detections (None: F/T)
+    detected: float | None  # fraction of steps whose camera m had both detections (None: F/T,
+    # or no move made)
     runner_s: float  # time in encoder + posterior + policy, summed
     vision_s: float  # time in image detection, summed
     # camera m against privileged m, every step (simulated robots only; else None)
     m_agreement: MotionAgreement | None = None
+    # at the trial's end, the peg in the actual hole by the simulation's own test (a robot
+    # with ``success()``: ``SimRobot``); None where the robot has none. ``success`` is what a
+    # robot measures (depth by forward kinematics), so success without this is a false one
+    inserted: bool | None = None
 
 
 class TrialSetup(NamedTuple):
@@ -161,15 +166,22 @@ def missed_m_for(manifest: dict) -> str:
     return "zero" if source == "camera" else "skip"
 
 
-def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200) -> None:
-    """Straight up to the start height, then across to the start pose, in bounded steps."""
+RETURN_TOLERANCE = 1e-5
+"""How close (m, rad, per axis) a return to the start pose must come, unless the robot says
+otherwise (``return_tolerance``: a real arm's repeatability may be 30-100 µm)."""
+
+
+def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200,
+                    tolerance: float = RETURN_TOLERANCE) -> None:
+    """Straight up to the start height, then across to the start pose, in bounded steps,
+    until every axis is within ``tolerance``."""
     bound = safe.step_bound
     for _ in range(max_moves):
         pose = safe.pose()
         error = start - pose
-        if np.all(np.abs(error) < 1e-5):
+        if np.all(np.abs(error) < tolerance):
             return
-        if pose[2] < start[2] - 1e-5:  # lift first: never drag the peg sideways in the hole
+        if pose[2] < start[2] - tolerance:  # lift first: never drag the peg sideways in the hole
             error[:2] = 0.0
             if error.shape[0] == 4:
                 error[3] = 0.0
@@ -240,6 +252,20 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
             raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
         sense = CameraSense(robot, setup, motion, missed)
+    done = {"steps": 0, "runner_s": 0.0}
+    try:
+        return _verified(_trial_loop(adapter, safe, setup, sense, max_steps, on_step, done),
+                         robot)
+    except SafetyStop as err:  # the record keeps what the trial did before the stop
+        err.partial = _verified(sense.result(False, done["steps"], adapter.updates,
+                                             done["runner_s"]), robot)
+        raise
+
+
+def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialResult:
+    """``run_trial``'s moves; ``done`` counts the steps made and the runner's seconds as
+    they happen (what a safety stop leaves)."""
+    return_tolerance = getattr(safe.robot, "return_tolerance", RETURN_TOLERANCE)
     runner_s = 0.0
     pose = safe.pose()
     sense.start(pose)
@@ -248,7 +274,9 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         t0 = time.perf_counter()
         action = adapter.act(pose)
         runner_s += time.perf_counter() - t0
+        done["runner_s"] = runner_s
         safe.command(action)
+        done["steps"] = t + 1
         nxt = safe.pose()
         signal, informative, info = sense.after_move(pose, nxt, safe)
         in_episode += 1
@@ -257,17 +285,24 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         t0 = time.perf_counter()
         adapter.observe(pose, action, nxt, signal, ended, informative=informative)
         runner_s += time.perf_counter() - t0
+        done["runner_s"] = runner_s
         if on_step is not None:
             on_step(t, {"pose": nxt, "action": action, **info, "success": success})
         if success:
             return sense.result(True, t + 1, adapter.updates, runner_s)
         pose = nxt
         if in_episode >= setup.episode_length and t + 1 < max_steps:
-            return_to_start(safe, setup.start)
+            return_to_start(safe, setup.start, tolerance=return_tolerance)
             in_episode = 0
             pose = safe.pose()
             sense.start(pose)
     return sense.result(False, max_steps, adapter.updates, runner_s)
+
+
+def _verified(result: TrialResult, robot) -> TrialResult:
+    """``result`` with the robot's ground-truth insertion, where it has one."""
+    check = getattr(robot, "success", None)
+    return result._replace(inserted=bool(check())) if callable(check) else result
 
 
 class _SparseRewardSense:
@@ -351,5 +386,5 @@ class CameraSense:
         return m, informative, {"m": m, "detection": det_next, "image": image}
 
     def result(self, success, steps, updates, runner_s) -> TrialResult:
-        return TrialResult(success, steps, updates, self.detected / steps, runner_s,
-                           self.vision_s, self.agreement)
+        return TrialResult(success, steps, updates, self.detected / steps if steps else None,
+                           runner_s, self.vision_s, self.agreement)

@@ -302,8 +302,8 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
 
 
 def total_steps(config: OODConfig, explore_steps: int) -> int:
-    """Cumulative steps of the whole loop: the exploration and every full round of N."""
-    return explore_steps + config.rounds(explore_steps) * config.samples
+    """Cumulative steps of the whole loop (``OODConfig.total_steps``)."""
+    return config.total_steps(explore_steps)
 
 
 def success_curve(result: OODResult, steps: int) -> jax.Array:
