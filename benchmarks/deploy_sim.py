@@ -76,6 +76,7 @@ def main(argv=None) -> int:
         "robot_geometry": summaries["train"]["robot_geometry"],
         "motion": summaries["train"]["motion"],
         "missed_m": summaries["train"]["missed_m"],
+        "success_test": summaries["train"]["success_test"],
         "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
         "summaries": summaries,
     }

@@ -111,9 +111,11 @@ def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = Fal
             raise RuntimeError(f"mjx-pih-deploy {export_dir} --shape {shape} exited {rc}")
         with open(path) as f:
             summary = json.load(f)
-    row = {k: summary[k] for k in ("success_rate", "mean_steps_to_success", "safety_stops",
-                                   "episodes", "wall_clock_s")}
-    row["per_episode"] = [{k: e[k] for k in ("task_mm", "success", "steps", "safety_stop")}
+    row = {k: summary[k] for k in ("success_rate", "success_test", "depth_only_successes",
+                                   "mean_steps_to_success", "safety_stops", "episodes",
+                                   "wall_clock_s")}
+    row["per_episode"] = [{k: e[k] for k in ("task_mm", "success", "steps", "safety_stop",
+                                             "depth_only_successes")}
                           for e in summary["per_episode"]]
     return row
 

@@ -1,7 +1,7 @@
 """mjx-pih-deploy's record when things go wrong or are not what they seem: a robot error
 mid-run stops the robot and keeps the finished episodes, a safety stop records the steps
-made, a success the simulation does not confirm is counted as false, and what a robot
-cannot serve is refused before it moves."""
+made, a simulated robot scores by its ground truth (depth alone passes a peg off the hole),
+and what a robot cannot serve is refused before it moves."""
 
 from __future__ import annotations
 
@@ -83,34 +83,39 @@ def test_a_safety_stop_records_the_steps_made(export_dir, tmp_path):
     assert all(e["runner_s"] > 0 for e in record["per_episode"])
 
 
-class FalseSuccess(RecordingRobot):
-    """Its tip goes below the success depth anywhere (a plate seam), and its own ground
-    truth says the peg is not in the hole."""
+class OffTheHole(RecordingRobot):
+    """Its tip goes below the success depth after any move (a peg lowered beside the GPCS
+    shaft), and its own ground truth says the peg is not in the hole."""
+
+    def move(self, delta):
+        super().move(delta)
+        self.pose[2] = -0.008  # below the 5 mm success depth
 
     def success(self):
         return False
 
 
-def test_a_success_the_simulation_does_not_confirm_is_counted_false(export_dir, tmp_path):
+def test_a_robot_with_ground_truth_scores_by_it_not_by_depth(export_dir, tmp_path):
     out = tmp_path / "r.json"
+    rc, _, _ = _deploy(export_dir, OffTheHole, "--out", str(out))
+    record = json.loads(out.read_text())
+    assert rc == 0 and record["success_test"] == "simulation"
+    assert record["success_rate"] == 0.0 and record["depth_only_successes"] == 3 * 4
+    assert [e["depth_only_successes"] for e in record["per_episode"]] == [4, 4, 4]
 
-    class Sinks(FalseSuccess):
+
+def test_a_robot_without_ground_truth_scores_by_depth(export_dir, tmp_path):
+    class Sinks(RecordingRobot):
         def move(self, delta):
             super().move(delta)
-            self.pose[2] = -0.008  # below the 5 mm success depth after any move
+            self.pose[2] = -0.008
 
+    out = tmp_path / "r.json"
     rc, _, _ = _deploy(export_dir, Sinks, "--out", str(out))
     record = json.loads(out.read_text())
-    assert rc == 0 and record["success_rate"] == 1.0
-    assert record["inserted_rate"] == 0.0 and record["false_successes"] == 3
-    assert all(e["inserted"] is False for e in record["per_episode"])
-
-
-def test_a_robot_without_ground_truth_records_none(export_dir, tmp_path):
-    out = tmp_path / "r.json"
-    rc, _, _ = _deploy(export_dir, RecordingRobot, "--out", str(out))
-    record = json.loads(out.read_text())
-    assert rc == 0 and record["inserted_rate"] is None and record["false_successes"] is None
+    assert rc == 0 and record["success_test"] == "forward kinematics"
+    assert record["success_rate"] == 1.0 and record["depth_only_successes"] is None
+    assert [e["steps"] for e in record["per_episode"]] == [1, 1, 1]
 
 
 def test_privileged_m_on_a_robot_without_it_is_refused_before_a_move(export_dir):

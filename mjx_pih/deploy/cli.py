@@ -404,8 +404,8 @@ def main(argv=None, make_robot=None) -> int:
                   f"{result.steps} steps"
                   + (f", hole seen in {result.detected:.0%} of moves"
                      if camera and result.detected is not None else "")
-                  + ("  (NOT in the hole by the simulation's check)"
-                     if result.success and result.inserted is False else ""), flush=True)
+                  + (f"; {result.depth_only_successes} moves deep enough off the hole"
+                     if result.depth_only_successes else ""), flush=True)
             if stop is not None and args.robot is not None and not args.continue_after_stop:
                 aborted = (f"safety stop in episode {episode + 1}; a robot of --robot is not "
                            "driven on after one (--continue-after-stop)")
@@ -421,8 +421,7 @@ def main(argv=None, make_robot=None) -> int:
     success = np.array([r.success for r in results])
     steps = np.array([r.steps for r in results])
     total_steps = max(int(steps.sum()), 1)
-    inserted = [r.inserted for r in results]
-    verified = all(i is not None for i in inserted)
+    verified = all(r.depth_only_successes is not None for r in results)
     detected = [r.detected for r in results if r.detected is not None]
     summary = {
         # the NumPy runner and the simulated robot run on this host's CPU
@@ -448,13 +447,12 @@ def main(argv=None, make_robot=None) -> int:
         "missed_m": missed if camera else None,
         "ood": (None if ood_config is None else
                 {"radius_mm": args.ood_radius_mm, **dataclasses.asdict(ood_config)}),
-        # as the robot measures it: the tip at the success depth (forward kinematics)
+        # the robot's own ground truth (a simulated robot), else forward-kinematics depth
+        "success_test": "simulation" if verified else "forward kinematics",
         "success_rate": float(success.mean()),
-        # successes that the simulation confirms as insertions (None: no ground truth)
-        "inserted_rate": (float(np.mean([s and bool(i) for s, i in zip(success, inserted)]))
-                          if verified else None),
-        "false_successes": (sum(bool(s) and not i for s, i in zip(success, inserted))
-                            if verified else None),
+        # moves deep enough for the depth test but off the hole (None: no ground truth)
+        "depth_only_successes": (sum(r.depth_only_successes for r in results)
+                                 if verified else None),
         "mean_steps_to_success": float(steps[success].mean()) if success.any() else None,
         # the mean over episodes of each one's fraction of moves with both features seen
         "detected_fraction": float(np.mean(detected)) if camera and detected else None,
@@ -475,9 +473,9 @@ def main(argv=None, make_robot=None) -> int:
           f"{summary['runner_ms_per_step']:.3f} ms/step"
           + (f", detection {summary['vision_ms_per_frame']:.1f} ms/frame" if camera else "")
           + f"; {wall:.0f} s")
-    if verified:
-        print(f"inserted by the simulation's check: {summary['inserted_rate']:.0%} "
-              f"({summary['false_successes']} false successes)")
+    if verified and summary["depth_only_successes"]:
+        print(f"success by the simulation's check; {summary['depth_only_successes']} moves "
+              "passed the depth test off the hole (forward kinematics would have stopped)")
     if summary["m_agreement"]:
         summed = summary["m_agreement"]["all"]["summed_m"]
         seen = summed["detected"]["steps"]

@@ -34,7 +34,12 @@ import numpy as np
 
 from mjx_pih.deploy.robot import SafeRobot, SafetyStop
 from mjx_pih.deploy.runner import Adapter, PearlPolicy
-from mjx_pih.deploy.session import CameraSense, return_to_start, setup_from_manifest
+from mjx_pih.deploy.session import (
+    CameraSense,
+    detect_success,
+    return_to_start,
+    setup_from_manifest,
+)
 
 ACTUAL_FIELDS = ("obs", "action", "reward", "motion", "next_obs", "done")  # context.Transition
 ALTERNATIVE_FIELDS = ("obs", "action", "force_torque", "next_obs")  # force_context.ForceContext
@@ -129,7 +134,7 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
             in_episode = 0
             continue
         m, known = sense.after_move(pose, nxt, safe)
-        done = bool(nxt[2] <= -setup.success_depth)
+        done = detect_success(safe.robot, nxt, setup)
         rows.append((pose, action, _reward(nxt, task, hole_depth), m, nxt, float(done),
                      safe.wrench.copy(), known))
         in_episode += 1
@@ -340,7 +345,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                     break  # the halted move is not stored; a new trial starts
                 nxt = safe.pose()
                 m, m_known = sense.after_move(pose, nxt, safe)
-                done = bool(nxt[2] <= -setup.success_depth)
+                done = detect_success(safe.robot, nxt, setup)
                 wrench = safe.wrench.copy()
                 rows.append((pose, action, _reward(nxt, task, -setup.hole_height), m, nxt,
                              float(done), wrench, m_known))

@@ -46,10 +46,10 @@ class TrialResult(NamedTuple):
     vision_s: float  # time in image detection, summed
     # camera m against privileged m, every step (simulated robots only; else None)
     m_agreement: MotionAgreement | None = None
-    # at the trial's end, the peg in the actual hole by the simulation's own test (a robot
-    # with ``success()``: ``SimRobot``); None where the robot has none. ``success`` is what a
-    # robot measures (depth by forward kinematics), so success without this is a false one
-    inserted: bool | None = None
+    # moves whose tip passed the success depth off the hole: forward kinematics alone would
+    # have ended the trial there as a success (None: a robot without ground truth, whose
+    # success is that depth test)
+    depth_only_successes: int | None = None
 
 
 class TrialSetup(NamedTuple):
@@ -123,6 +123,14 @@ def is_inserted(pose: np.ndarray, setup: TrialSetup) -> bool:
     """Success as a robot measures it: the tip at least the success depth below the hole's
     top surface (forward kinematics only)."""
     return bool(pose[2] <= -setup.success_depth)
+
+
+def detect_success(robot, pose: np.ndarray, setup: TrialSetup) -> bool:
+    """A trial's success test: the robot's own ground truth where it has one (a simulated
+    robot's ``success()``: the peg in the actual hole), else ``is_inserted``. Depth alone
+    passes a hollow peg lowered beside the GPCS shaft (docs/deployment.md)."""
+    check = getattr(robot, "success", None)
+    return bool(check()) if callable(check) else is_inserted(pose, setup)
 
 
 def check_deployable(manifest: dict, mode: str) -> None:
@@ -252,14 +260,16 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
         if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
             raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
         sense = CameraSense(robot, setup, motion, missed)
-    done = {"steps": 0, "runner_s": 0.0}
+    truth = callable(getattr(robot, "success", None))
+    done = {"steps": 0, "runner_s": 0.0, "depth_only": 0}
     try:
-        return _verified(_trial_loop(adapter, safe, setup, sense, max_steps, on_step, done),
-                         robot)
+        result = _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done)
     except SafetyStop as err:  # the record keeps what the trial did before the stop
-        err.partial = _verified(sense.result(False, done["steps"], adapter.updates,
-                                             done["runner_s"]), robot)
+        err.partial = sense.result(False, done["steps"], adapter.updates,
+                                   done["runner_s"])._replace(
+            depth_only_successes=done["depth_only"] if truth else None)
         raise
+    return result._replace(depth_only_successes=done["depth_only"] if truth else None)
 
 
 def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialResult:
@@ -280,7 +290,8 @@ def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialR
         nxt = safe.pose()
         signal, informative, info = sense.after_move(pose, nxt, safe)
         in_episode += 1
-        success = is_inserted(nxt, setup)
+        success = detect_success(safe.robot, nxt, setup)
+        done["depth_only"] += int(is_inserted(nxt, setup) and not success)
         ended = success or in_episode >= setup.episode_length
         t0 = time.perf_counter()
         adapter.observe(pose, action, nxt, signal, ended, informative=informative)
@@ -299,12 +310,6 @@ def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialR
     return sense.result(False, max_steps, adapter.updates, runner_s)
 
 
-def _verified(result: TrialResult, robot) -> TrialResult:
-    """``result`` with the robot's ground-truth insertion, where it has one."""
-    check = getattr(robot, "success", None)
-    return result._replace(inserted=bool(check())) if callable(check) else result
-
-
 class _SparseRewardSense:
     """The context's signal of an OP export on a robot: the sparse success reward of each
     move (``sparse_reward``); no image, no F/T."""
@@ -317,7 +322,7 @@ class _SparseRewardSense:
 
     def after_move(self, pose, nxt, safe):
         """(r, informative, on_step fields) of the move pose → nxt."""
-        r = sparse_reward(is_inserted(nxt, self.setup), self.levels)
+        r = sparse_reward(detect_success(safe.robot, nxt, self.setup), self.levels)
         return r, True, {"r": r}
 
     def result(self, success, steps, updates, runner_s) -> TrialResult:
