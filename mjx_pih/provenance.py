@@ -23,6 +23,8 @@ def default_commit() -> str:
     the code it ran as it was."""
     if os.environ.get("MJX_PIH_COMMIT"):
         return os.environ["MJX_PIH_COMMIT"]
+    if not os.path.exists(os.path.join(ROOT, "pyproject.toml")):  # installed, not a checkout:
+        return "unknown"  # an enclosing repository would be someone else's
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
                               capture_output=True, text=True).stdout.strip()

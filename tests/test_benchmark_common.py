@@ -35,7 +35,8 @@ def test_dirty_means_code_not_results(monkeypatch, tmp_path):
                        cwd=tmp_path, check=True, capture_output=True)
 
     (tmp_path / "benchmarks" / "results").mkdir(parents=True)
-    files = {"code.py": "x = 1\n", "README.md": "a\n", "benchmarks/results/r.json": "{}\n"}
+    files = {"code.py": "x = 1\n", "README.md": "a\n", "benchmarks/results/r.json": "{}\n",
+             "pyproject.toml": "[project]\n"}
     for name, text in files.items():
         (tmp_path / name).write_text(text)
     git("init", "-q")
@@ -53,6 +54,16 @@ def test_dirty_means_code_not_results(monkeypatch, tmp_path):
     (tmp_path / "new.py").unlink()
     (tmp_path / "code.py").write_text("x = 2\n")
     assert common.default_commit() == head + "+dirty"
+
+
+def test_an_installed_copy_does_not_take_the_enclosing_repositorys_commit(monkeypatch,
+                                                                            tmp_path):
+    """In site-packages of a lab's own repository, HEAD is the lab's, not this code's."""
+    monkeypatch.delenv("MJX_PIH_COMMIT", raising=False)
+    monkeypatch.setattr(provenance, "ROOT", str(tmp_path / "site-packages"))
+    (tmp_path / "site-packages").mkdir()
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    assert common.default_commit() == "unknown"
 
 
 def test_commit_outside_git_is_unknown(monkeypatch, tmp_path):

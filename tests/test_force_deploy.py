@@ -287,9 +287,12 @@ def test_deploy_cli_runs_a_distilled_force_export(distilled_export, tmp_path):
 def test_cli_runs_a_force_export_on_another_robot(exports, tmp_path):
     """--robot: the independently written robot's own F/T drives the force export."""
     out = tmp_path / "deploy.json"
-    rc = cli.main([exports[0], "--robot", "_square_robot:SquareRobot", "--robot-option",
-                   "peg_mm=8", "--robot-option", "hole_mm=9", "--episodes", "2", "--steps",
-                   "5", "--quiet", "--out", str(out)])
+    robot = ["--robot", "_square_robot:SquareRobot", "--robot-option", "peg_mm=8",
+             "--robot-option", "hole_mm=9", "--episodes", "2", "--steps", "5", "--quiet"]
+    # distilled in MJX (no standing F/T offset there), it names no tare: a real sensor's
+    # offset would go into f untared, so the robot's run must say how to tare
+    assert cli.main([exports[0], *robot, "--out", str(out)]) == 2 and not out.exists()
+    rc = cli.main([exports[0], *robot, "--ft-tare", "0", "--out", str(out)])
     assert rc == 0
     summary = json.loads(out.read_text())
     assert summary["sensor"] == "force" and summary["robot"] == "_square_robot:SquareRobot"

@@ -322,6 +322,11 @@ def main(argv=None, make_robot=None) -> int:
             raise ValueError("an OP export runs on the sparse success reward from forward "
                              "kinematics alone: --privileged-m, --frames and --missed-m are "
                              "for camera-m exports")
+        if (force and args.robot is not None and args.ft_tare is None
+                and "ft_tare" not in manifest):
+            # distilled in MJX, whose F/T has no standing offset; a real sensor has one
+            raise ValueError("this force export names no F/T tare: on a robot of --robot "
+                             "give --ft-tare N (readings at the start pose; 0: untared)")
         ft_tare = args.ft_tare if args.ft_tare is not None else manifest.get("ft_tare", 0)
         if isinstance(ft_tare, bool) or not isinstance(ft_tare, int) or not (
                 0 <= ft_tare <= MAX_TARE):
