@@ -62,6 +62,7 @@ from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.evaluation import steps_to_reach
 from mjx_pih.export import load_export
+from mjx_pih.insertion import CONTACT_GIVE_MM
 from mjx_pih.ood_config import OODConfig
 from mjx_pih.pearl import ood
 from mjx_pih.pearl.adaptation import adapt
@@ -69,8 +70,7 @@ from mjx_pih.pearl.train import make_trainer
 
 MM = 1e-3
 CURVE_EVERY = 50  # steps between stored curve points
-PATH_TRIALS = 2
-INSERT_TOL_MM = 0.1  # a peg pressed against a wall sits up to this far past the clearance  # posterior-mean paths stored per radius (first hole's first trials)
+PATH_TRIALS = 2  # posterior-mean paths stored per radius (first hole's first trials)
 
 
 def reach_config(config):
@@ -182,8 +182,10 @@ def measure(exports: list, loaded: list, args, config: OODConfig, sweep: list,
               for export, (_, p, _) in zip(exports, loaded)]
     result["agents"] = agents
 
-    def save():
+    def save():  # the figures with it, so a run killed later keeps both
         write_result(args.out, result)
+        if args.plot:
+            plot(result, args.plot)
 
     if args.reach:
         for i, agent in enumerate(agents):
@@ -207,6 +209,7 @@ def measure(exports: list, loaded: list, args, config: OODConfig, sweep: list,
     for method in () if args.reach_only else args.methods:
         if time.perf_counter() > deadline:
             print(f"--max-s reached: {method} skipped", flush=True)
+            result["skipped_methods"] = [m for m in args.methods if m not in agents[0]]
             return agents
         start = time.perf_counter()
         if method == "ascent":
@@ -275,7 +278,8 @@ def ascent_summary(out, holes, sets: dict, trials: int, total: int, clearance: f
     terms = np.asarray(out.loss_terms)  # (trials, rounds, first / last step, 3)
     return {"sets": curves(first, sets, trials, total),
             "first_success": first.tolist(),
-            "insertions": int(np.sum(solved & (miss <= clearance + INSERT_TOL_MM * MM))),
+            # the env's own success allows the contacts' give past the clearance
+            "insertions": int(np.sum(solved & (miss <= clearance + CONTACT_GIVE_MM * MM))),
             "successes": int(solved.sum()),
             "success_offset_from_hole_mm_per_axis_max": (miss[solved] / MM).tolist(),
             # per round, the median over the trials it updated: how the α weigh the terms,
