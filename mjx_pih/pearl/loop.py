@@ -772,6 +772,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
     ev = evaluator(trainer, instances) if evaluator is not None else None
 
     start, rows, best_intact = 0, [], True
+    primary = jax.process_index() == 0
     ckpt_dir = best_dir = None
     if run_dir is not None:
         ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
@@ -780,12 +781,13 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
             start, state, best_intact = _resume(run_dir, ckpt_dir, best_dir, state, options)
         # The run dir is this run's (checked above) and the restore worked: now write.
         os.makedirs(run_dir, exist_ok=True)
-        if differences:
-            _record_override(run_dir, differences, resume)
-        config_path = os.path.join(run_dir, "config.json")
-        with open(config_path + ".tmp", "w") as f:  # a kill leaves the old record or the new
-            json.dump(run_record(config, env.config, batch_record, evaluation), f, indent=2)
-        os.replace(config_path + ".tmp", config_path)
+        if primary:  # several hosts share the run dir: one writes its files
+            if differences:
+                _record_override(run_dir, differences, resume)
+            config_path = os.path.join(run_dir, "config.json")
+            with open(config_path + ".tmp", "w") as f:  # a kill leaves the old record or new
+                json.dump(run_record(config, env.config, batch_record, evaluation), f, indent=2)
+            os.replace(config_path + ".tmp", config_path)
         rows = _untable(_read_rows(run_dir, upto=start), instances)
     best = BestSnapshot(_snapshot_of(state), instances) if ev is not None else None
     saver = best_saver = None
@@ -799,7 +801,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
                 best_saver.manager.delete(s)
         if best is not None and best_intact and best_saver.manager.all_steps():
             _restore_best(best, best_saver.manager, rows, ev.select)
-    writer = _tensorboard(run_dir) if run_dir is not None else None
+    writer = _tensorboard(run_dir) if run_dir is not None and primary else None
     progress = progress or (lambda p: say(progress_line(p)))
 
     args = (state,) if codes is None and hypers is None else (state, codes, hypers)
@@ -853,7 +855,8 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
                         best_saver.save(done, best.tree._asdict())
             rows.append(row)
             if run_dir is not None:
-                _write_rows(run_dir, _table(rows, instances))
+                if primary:
+                    _write_rows(run_dir, _table(rows, instances))
                 if writer is not None:
                     for name, value in row.items():
                         writer.add_scalar(name, float(np.mean(value)), done)
