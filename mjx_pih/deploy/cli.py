@@ -347,6 +347,11 @@ def main(argv=None, make_robot=None) -> int:
             args.steps = 150 if args.steps is None else args.steps
             tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
         env_config = export_format.env_config_from(manifest["env_config"])
+        floor_mm = -1e3 * float(manifest["workspace_low"][2])
+        if env_config.success_depth_mm > floor_mm:  # before a robot exists
+            raise ValueError(f"the export's workspace floor ({floor_mm:g} mm) lies above its "
+                             f"success depth ({env_config.success_depth_mm} mm): no trial "
+                             "could succeed")
     except (export_format.ExportError, ValueError) as err:
         print(f"mjx-pih-deploy: error: {err}", file=sys.stderr)
         return 2
