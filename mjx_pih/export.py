@@ -141,11 +141,11 @@ def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | N
         raise ValueError(NO_FORCE_ENCODER)
     export_format.check_destination(out_dir, overwrite)
     from mjx_pih.env import PegInHoleEnv
-    from mjx_pih.pearl.loop import restore_params, run_batch
+    from mjx_pih.pearl.loop import batch_instances, restore_params, run_batch
 
     batch = run_batch(run_dir)
     if batch is not None and instance is None:
-        n = batch["seeds"] * len(batch["groups"])
+        n = batch_instances(batch)
         raise ValueError(f"{run_dir} is a batch run of {n} instances (seeds × groups); "
                          f"choose one with instance (--instance 0 … {n - 1})")
 

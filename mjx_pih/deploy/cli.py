@@ -296,7 +296,6 @@ def main(argv=None, make_robot=None) -> int:
     from mjx_pih.deploy.robot import SafeRobot, SafetyStop
     from mjx_pih.deploy.runner import PearlPolicy
     from mjx_pih.deploy.session import (
-        RETURN_TOLERANCE,
         check_deployable,
         check_sensors,
         missed_m_for,
@@ -347,11 +346,7 @@ def main(argv=None, make_robot=None) -> int:
             args.steps = 150 if args.steps is None else args.steps
             tasks = _task_set(manifest, args.tasks, args.episodes, args.seed)
         env_config = export_format.env_config_from(manifest["env_config"])
-        floor_mm = -1e3 * float(manifest["workspace_low"][2])
-        if env_config.success_depth_mm > floor_mm:  # before a robot exists
-            raise ValueError(f"the export's workspace floor ({floor_mm:g} mm) lies above its "
-                             f"success depth ({env_config.success_depth_mm} mm): no trial "
-                             "could succeed")
+        _check_floor(manifest, env_config.success_depth_mm, "the export's")  # no robot yet
     except (export_format.ExportError, ValueError) as err:
         print(f"mjx-pih-deploy: error: {err}", file=sys.stderr)
         return 2
@@ -389,8 +384,7 @@ def main(argv=None, make_robot=None) -> int:
         for episode, task in enumerate(tasks):
             if episode and args.robot is not None and stops[-1] is None:
                 # a real arm: out of the hole in bounded moves before its own reset
-                return_to_start(safe, setup.start,
-                                tolerance=getattr(robot, "return_tolerance", RETURN_TOLERANCE))
+                return_to_start(safe, setup.start)
             robot.reset(task)
             on_step = _step_printer(args, episode, sparse, force)
             trial_seed = args.seed * 1000 + episode
@@ -512,14 +506,18 @@ def _check_robot(robot, manifest: dict, privileged_m: bool) -> None:
     if not isinstance(getattr(robot, "geometry", None), RobotGeometry):
         raise ValueError(f"{type(robot).__name__}.geometry must be a RobotGeometry (the peg, "  # noqa: TRY004
                          f"hole and camera as data), got {getattr(robot, 'geometry', None)!r}")
-    if privileged_m and not hasattr(robot, "privileged_motion_terms"):
-        raise ValueError(f"--privileged-m needs a simulated robot (privileged_motion_terms); "
-                         f"{type(robot).__name__} has none")
+    from mjx_pih.deploy.session import check_privileged
+
+    check_privileged(robot, "privileged" if privileged_m else "camera")
+    _check_floor(manifest, robot.geometry.success_depth_mm, "the robot's")
+
+
+def _check_floor(manifest: dict, success_depth_mm: float, whose: str) -> None:
+    """Refuse a success depth below the export's workspace floor: no trial could succeed."""
     floor_mm = -1e3 * float(manifest["workspace_low"][2])
-    if robot.geometry.success_depth_mm > floor_mm:
-        raise ValueError(f"the robot's success depth ({robot.geometry.success_depth_mm} mm) "
-                         f"lies below the export's workspace floor ({floor_mm:g} mm): no "
-                         "trial could succeed")
+    if success_depth_mm > floor_mm:
+        raise ValueError(f"{whose} success depth ({success_depth_mm} mm) lies below the "
+                         f"export's workspace floor ({floor_mm:g} mm): no trial could succeed")
 
 
 def _halt(robot) -> None:

@@ -125,12 +125,26 @@ def is_inserted(pose: np.ndarray, setup: TrialSetup) -> bool:
     return bool(pose[2] <= -setup.success_depth)
 
 
-def detect_success(robot, pose: np.ndarray, setup: TrialSetup) -> bool:
-    """A trial's success test: the robot's own ground truth where it has one (a simulated
-    robot's ``success()``: the peg in the actual hole), else ``is_inserted``. Depth alone
-    passes a hollow peg lowered beside the GPCS shaft (docs/deployment.md)."""
+def ground_truth(robot) -> Callable[[], bool] | None:
+    """The robot's own success test (a simulated robot's ``success()``: the peg in the
+    actual hole), or None: a real robot has only forward kinematics."""
     check = getattr(robot, "success", None)
-    return bool(check()) if callable(check) else is_inserted(pose, setup)
+    return check if callable(check) else None
+
+
+def detect_success(robot, pose: np.ndarray, setup: TrialSetup) -> bool:
+    """A trial's success test: the robot's ``ground_truth`` where it has one, else
+    ``is_inserted``. Depth alone passes a hollow peg lowered beside the GPCS shaft
+    (docs/deployment.md)."""
+    check = ground_truth(robot)
+    return bool(check()) if check is not None else is_inserted(pose, setup)
+
+
+def check_privileged(robot, motion: str) -> None:
+    """Refuse privileged m (fed to a camera-m agent) on a robot without the true hole."""
+    if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
+        raise ValueError(f"privileged m needs a simulated robot (privileged_motion_terms); "
+                         f"{type(robot).__name__} has none")
 
 
 def check_deployable(manifest: dict, mode: str) -> None:
@@ -180,9 +194,12 @@ otherwise (``return_tolerance``: a real arm's repeatability may be 30-100 µm)."
 
 
 def return_to_start(safe: SafeRobot, start: np.ndarray, max_moves: int = 200,
-                    tolerance: float = RETURN_TOLERANCE) -> None:
+                    tolerance: float | None = None) -> None:
     """Straight up to the start height, then across to the start pose, in bounded steps,
-    until every axis is within ``tolerance``."""
+    until every axis is within ``tolerance`` (None: the robot's ``return_tolerance``, else
+    ``RETURN_TOLERANCE``)."""
+    if tolerance is None:
+        tolerance = getattr(safe.robot, "return_tolerance", RETURN_TOLERANCE)
     bound = safe.step_bound
     for _ in range(max_moves):
         pose = safe.pose()
@@ -257,10 +274,9 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
     else:
         if missed == "auto":
             missed = missed_m_for(policy.manifest)
-        if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
-            raise ValueError("privileged m needs a simulated robot (privileged_motion_terms)")
+        check_privileged(robot, motion)
         sense = CameraSense(robot, setup, motion, missed)
-    truth = callable(getattr(robot, "success", None))
+    truth = ground_truth(robot) is not None
     done = {"steps": 0, "runner_s": 0.0, "depth_only": 0}
     try:
         result = _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done)
@@ -275,7 +291,6 @@ def run_trial(policy: PearlPolicy, safe: SafeRobot, setup: TrialSetup, mode: str
 def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialResult:
     """``run_trial``'s moves; ``done`` counts the steps made and the runner's seconds as
     they happen (what a safety stop leaves)."""
-    return_tolerance = getattr(safe.robot, "return_tolerance", RETURN_TOLERANCE)
     runner_s = 0.0
     pose = safe.pose()
     sense.start(pose)
@@ -303,7 +318,7 @@ def _trial_loop(adapter, safe, setup, sense, max_steps, on_step, done) -> TrialR
             return sense.result(True, t + 1, adapter.updates, runner_s)
         pose = nxt
         if in_episode >= setup.episode_length and t + 1 < max_steps:
-            return_to_start(safe, setup.start, tolerance=return_tolerance)
+            return_to_start(safe, setup.start)
             in_episode = 0
             pose = safe.pose()
             sense.start(pose)

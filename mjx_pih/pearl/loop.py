@@ -808,8 +808,11 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
     # The cap counts the whole run, so a resume after a kill ends where an uninterrupted
     # run would have.
     train_s = float(sum(r["iteration_s"] for r in rows))
-    capped = (options.max_train_s is not None and train_s > options.max_train_s
-              and start < config.iterations)
+
+    def over_cap() -> bool:
+        return options.max_train_s is not None and train_s > options.max_train_s
+
+    capped = over_cap() and start < config.iterations
     if capped:
         say(f"the {options.max_train_s:.0f} s time cap was reached at iteration {start} "
             f"({train_s:.0f} s trained): nothing more to train; a larger --max-train-s "
@@ -842,7 +845,7 @@ def run(env, config: PearlConfig, *, seeds: int | None = None, variants=None, po
             row = {"iteration": done, "env_steps": _first(state.env_steps),
                    "grad_steps": _first(state.grad_steps), "iteration_s": iteration_s,
                    **{k: (np.asarray(v) if batched else float(v)) for k, v in metrics.items()}}
-            capped = options.max_train_s is not None and train_s > options.max_train_s
+            capped = over_cap()
             last = done == config.iterations or capped
             if ev is not None and ((options.eval_every and done % options.eval_every == 0)
                                    or last):
@@ -1077,6 +1080,11 @@ def run_batch(run_dir: str) -> dict | None:
         return None
 
 
+def batch_instances(batch: dict) -> int:
+    """The instances of a batch run (``run_batch``): seeds × groups, group-major."""
+    return batch["seeds"] * len(batch["groups"])
+
+
 def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
                    step: int | None = None, best: bool = False, instance: int | None = None):
     """Trainer and training state of a run's checkpoint (latest by default).
@@ -1105,7 +1113,7 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
                              "choose")
         abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     else:
-        instances = batch["seeds"] * len(batch["groups"])
+        instances = batch_instances(batch)
         if instance is not None and not 0 <= instance < instances:
             raise ValueError(f"instance={instance}: {run_dir} has instances 0 … {instances - 1}")
         abstract = jax.eval_shape(jax.vmap(trainer.init),
