@@ -19,7 +19,7 @@ TASK_SETS = ("training", "test", "OOD")  # the task sets evaluated, each a figur
 
 def parse_args(argv=None):
     """The checked arguments: numbers bounded, run configs readable, --out writable."""
-    from mjx_pih.cli_args import bounded_int, output_dir_problem
+    from mjx_pih.cli_args import bounded_int, output_dir_problem, parse_arguments
     from mjx_pih.deploy.export_format import VARIANTS
 
     parser = argparse.ArgumentParser(prog="mjx-pih-eval", description=__doc__.splitlines()[0])
@@ -41,7 +41,7 @@ def parse_args(argv=None):
     parser.add_argument("--baselines", default=None, metavar="FILE",
                         help="baselines for the success figure: a JSON {label: baseline} as "
                              "benchmarks/compare_variants writes (baselines_<setting>.json)")
-    args = parser.parse_args(argv)
+    args = parse_arguments(parser, argv)
     args.baseline_curves = None
     if args.baselines is not None:
         import json

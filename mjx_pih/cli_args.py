@@ -6,7 +6,18 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import tempfile
+
+
+def parse_arguments(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, but ``--opt=--`` is an error naming ``--opt``: argparse
+    drops the ``--`` as its separator and hands the option an empty list, past its type."""
+    for token in sys.argv[1:] if argv is None else argv:
+        name, sep, value = str(token).partition("=")
+        if sep and name.startswith("--") and value == "--":
+            parser.error(f"argument {name}: expected a value, got '--'")
+    return parser.parse_args(argv)
 
 
 def bounded_int(low: int, high: int):

@@ -511,6 +511,25 @@ DEPLOY_BOUNDS = {"--episodes": (1, 100_000), "--steps": (1, 100_000), "--seed": 
                  "--force-limit": (0, 1000.0), "--ft-tare": (0, 1000)}
 
 
+@pytest.mark.parametrize("module, argv", [
+    ("mjx_pih.deploy.cli", ["EXPORT", "--episodes=--"]),
+    ("train.cli", ["--iterations=--"]),
+    ("train.export_cli", ["--run-dir=--"]),
+    ("train.demo", ["--tasks=--"]),
+    ("eval.cli", ["--run-dir", "r", "--out=--"]),
+])
+def test_an_option_given_the_separator_as_its_value_is_exit_2(module, argv, export, capsys):
+    """``--opt=--``: argparse drops the ``--`` and hands the option an empty list, past its
+    type (the fuzzed test above found ``--episodes=--`` parsed to [])."""
+    import importlib
+
+    argv = [export[0] if a == "EXPORT" else a for a in argv]
+    with pytest.raises(SystemExit) as exit_:
+        importlib.import_module(module).parse_args(argv)
+    assert exit_.value.code == 2
+    assert f"argument {argv[-1].split('=')[0]}: expected a value" in capsys.readouterr().err
+
+
 @settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(option=st.sampled_from(sorted(DEPLOY_BOUNDS)), text=NUMBER_TEXT)

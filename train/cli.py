@@ -47,7 +47,7 @@ MAX_COUNT = 100_000
 
 def parse_args(argv=None):
     """Parsed arguments and the PearlConfig; exits 2 (argparse) on a bad argument."""
-    from mjx_pih.cli_args import bounded_int
+    from mjx_pih.cli_args import bounded_int, parse_arguments
 
     count = bounded_int(1, MAX_COUNT)
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
@@ -104,7 +104,7 @@ def parse_args(argv=None):
                         help="also write the result JSON to FILE (replaced)")
     parser.add_argument("--distributed", action="store_true",
                         help="call jax.distributed.initialize() first (several hosts)")
-    args = parser.parse_args(argv)
+    args = parse_arguments(parser, argv)
     from mjx_pih import overrides  # light: no jax work
     from mjx_pih.cli_args import output_file_problem
     from mjx_pih.env_config import EnvConfig

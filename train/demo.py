@@ -16,12 +16,14 @@ MAX_ENVS = 1 << 20
 
 def parse_args(argv=None) -> argparse.Namespace:
     """Parsed arguments; exits 2 (argparse, one error line) on a bad argument."""
+    from mjx_pih.cli_args import parse_arguments
+
     parser = argparse.ArgumentParser(prog="mjx-pih-demo", description=__doc__)
     parser.add_argument("--variant", default="position", choices=["position", "orientation"])
     parser.add_argument("--tasks", type=int, default=16, help="training tasks (hole offsets)")
     parser.add_argument("--envs-per-task", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    args = parse_arguments(parser, argv)
     from mjx_pih.pearl.config import MAX_SEED  # light: no jax work
 
     if args.tasks < 1 or args.envs_per_task < 1:

@@ -11,7 +11,7 @@ import sys
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The checked arguments: the run's config readable, the output writable (before work)."""
-    from mjx_pih.cli_args import bounded_int
+    from mjx_pih.cli_args import bounded_int, parse_arguments
     from mjx_pih.deploy import export_format
 
     parser = argparse.ArgumentParser(prog="mjx-pih-export", description=__doc__)
@@ -33,7 +33,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--instance", type=bounded_int(0, 2**31), default=None,
                         help="which instance of a batch run (mjx-pih-train --seeds N): "
                              "0 … N-1 (the first group's seeds, then the next group's)")
-    args = parser.parse_args(argv)
+    args = parse_arguments(parser, argv)
     if args.sign is not None:
         if args.run_dir is not None or args.out is not None:
             parser.error("--sign takes no --run-dir or --out")

@@ -50,6 +50,7 @@ from mjx_pih.cli_args import (
     bounded_int,
     output_dir_problem,
     output_file_problem,
+    parse_arguments,
     positive_float,
     write_text_atomically,
 )
@@ -197,7 +198,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ood.add_argument("--ood-posterior-context", choices=POSTERIOR_CONTEXTS, default=None,
                      help="whose context gives L_OOD's posterior (OODConfig."
                           "posterior_context; paper: round)")
-    args = parser.parse_args(argv)
+    args = parse_arguments(parser, argv)
     if args.shape != "CPSH" and args.robot is not None:
         parser.error("--shape picks the simulated robot's peg and hole; a --robot brings "
                      "its own")
