@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.common import default_commit, run_header, write_result
-from mjx_pih import overrides
+from mjx_pih import brax_compat, overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -179,7 +179,7 @@ def main(argv=None) -> int:
         grad_updates_per_step=updates_per_step, discounting=config.gamma,
         learning_rate=config.learning_rate, tau=config.tau, reward_scaling=1.0,
         min_replay_size=batch, max_replay_size=config.replay_capacity * config.num_train_tasks,
-        num_evals=epochs + 1, seed=0, progress_fn=progress,
+        num_evals=epochs + 1, seed=0, progress_fn=progress, wrap_env_fn=brax_compat.wrap,
         network_factory=lambda *a, **kw: sac_networks.make_sac_networks(
             *a, hidden_layer_sizes=config.hidden, **kw))
     brax_wall = time.perf_counter() - t0

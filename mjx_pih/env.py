@@ -4,7 +4,8 @@ A brax-compatible ``Env``: ``reset(rng)`` draws a task from the training distrib
 ``reset_task(rng, task)`` starts an episode on a given task; ``step(state, action)`` is pure and
 jittable. Tasks are arrays (see ``mjx_pih.tasks``), so ``jax.vmap`` over (tasks × envs) gives
 one compiled step for any task set. Every step reports, besides o and r, the privileged and the
-camera motion towards the hole m, the wrist force/torque and success (``state.info``).
+camera motion towards the hole m, the wrist force/torque and success (``state.info``). The
+episode lives in ``state.info`` too: train it with brax through ``mjx_pih.brax_compat.wrap``.
 """
 
 from __future__ import annotations
@@ -142,7 +143,9 @@ class PegInHoleEnv(Env):
             "motion_to_hole_axes": jnp.zeros((n_axes,), jnp.float32),
             "camera_motion_to_hole": zero,
             "camera_motion_to_hole_axes": jnp.zeros((n_axes,), jnp.float32),
-            "force_torque": ft_bias,
+            # no contact yet: the reading is the bias and the noise of every reading
+            "force_torque": ft_bias + self._ft_noise * jax.random.normal(
+                jax.random.fold_in(key_bias, 1), (6,)),
             "success": zero,
         }
         metrics = {"success": zero, "nonfinite_reset": zero}
@@ -206,8 +209,11 @@ class PegInHoleEnv(Env):
         fresh = self.reset_task(key_reset, task)
         # Keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) keep in info/metrics
         # carry over; the fresh episode's own entries replace the rest.
+        # It keeps the episode's step count and time limit, so its episodes stay aligned
+        # with every other env's (collection and adaptation count fixed-length episodes).
         fresh = fresh.replace(
-            info={**stepped.info, **fresh.info},
+            done=(step_count >= self.config.episode_length).astype(jnp.float32),
+            info={**stepped.info, **fresh.info, "step_count": step_count},
             metrics={**stepped.metrics, **fresh.metrics, "nonfinite_reset": jnp.float32(1.0)})
         stepped = stepped.replace(
             metrics={**stepped.metrics, "nonfinite_reset": jnp.float32(0.0)})

@@ -197,7 +197,9 @@ def test_nonfinite_env_is_reset_and_counted(physics):
     np.testing.assert_array_equal(np.asarray(out.metrics["nonfinite_reset"]),
                                   np.eye(len(SCENARIOS))[3])
     np.testing.assert_allclose(np.asarray(out.obs[3]), [0.0, 0.0, 10 * MM], atol=1e-9)
-    assert int(out.info["step_count"][3]) == 0
+    # the episode's clock runs on, so its time limit stays where every other env's is
+    np.testing.assert_array_equal(np.asarray(out.info["step_count"]),
+                                  np.asarray(clean.info["step_count"]))
     assert np.all(np.isfinite(np.asarray(out.pipeline_state.qvel)))
     keep = np.arange(len(SCENARIOS)) != 3
     np.testing.assert_array_equal(np.asarray(out.obs)[keep], np.asarray(clean.obs)[keep])
@@ -263,3 +265,32 @@ def test_brax_training_wrappers_drive_the_env(env):
     # EpisodeWrapper truncates after 3 steps, AutoResetWrapper restarts: back at the start.
     assert np.all(np.asarray(state.info["truncation"]) == 1)
     np.testing.assert_allclose(np.asarray(state.obs)[:, 2], 10 * MM, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_brax_wrap_restarts_the_whole_episode():
+    """brax's AutoResetWrapper keeps the env's info (its step count) into the next episode,
+    which the env's own time limit then ends at once; mjx_pih.brax_compat.wrap restarts
+    all of it, so the second episode is as long as the first."""
+    from brax.envs.wrappers.training import wrap as brax_wrap
+
+    from mjx_pih.brax_compat import wrap
+
+    env = PegInHoleEnv(EnvConfig(episode_length=3))
+    zeros = jnp.zeros((2, env.action_size))
+    dones = {}
+    for name, wrapper in (("brax", brax_wrap), ("ours", wrap)):
+        wrapped = wrapper(env, episode_length=10, action_repeat=1)
+        step = jax.jit(wrapped.step)
+        state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+        first_camera = np.asarray(jax.tree.leaves(state.info["camera"])[0])
+        dones[name] = []
+        for _ in range(6):
+            state = step(state, zeros)
+            dones[name].append(float(state.done[0]))
+        if name == "ours":
+            assert np.asarray(state.info["step_count"]).tolist() == [0, 0]
+            np.testing.assert_array_equal(
+                jax.tree.leaves(state.info["camera"])[0], first_camera)
+    assert dones["ours"] == [0, 0, 1, 0, 0, 1]
+    assert dones["brax"][3:] == [1, 1, 1]  # the defect the wrapper mends
