@@ -60,11 +60,21 @@ def tuples(fields: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
 
 
+def _check_lengths(config, lengths: dict) -> None:
+    """Tuple fields of a fixed length (a config built in code, not only from overrides)."""
+    for name, n in lengths.items():
+        value = getattr(config, name)
+        if not isinstance(value, (tuple, list)) or len(value) != n:
+            raise ValueError(f"{name} must be {n} numbers, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraConfig:
     """Eye-in-hand pinhole camera whose intrinsics and mounting are unknown to the agent.
 
-    Every episode draws a new camera from these ranges; nothing of it is observed.
+    Every ``reset_task`` draws a new camera from these ranges; the episodes an env restarts
+    from its first state (``pearl.rollout.auto_reset``) keep it, as a robot keeps its mount
+    over a trial. Nothing of it is observed.
     """
 
     image_width: int = 320
@@ -101,6 +111,7 @@ class CameraConfig:
 
     def __post_init__(self):
         _check_finite(self)
+        _check_lengths(self, {"focal_px": 2, "mount_offset_mm": 3})
         lo, hi = self.focal_px
         if not 0 < lo <= hi:
             raise ValueError(f"focal_px must be a range 0 < lo <= hi, got {self.focal_px}")
@@ -115,6 +126,16 @@ class CameraConfig:
                              f"{self.min_rim_px} and {self.occlusion_margin_mm}")
         if self.mount_offset_mm[2] <= 0:
             raise ValueError("the camera must be mounted above the peg tip (mount z > 0)")
+        if not 0 <= self.aspect_jitter < 1:
+            raise ValueError(f"aspect_jitter must be in [0, 1) (fy = fx · (1 ± it) > 0), got "
+                             f"{self.aspect_jitter}")
+        if not 0 <= self.mount_offset_jitter_mm < self.mount_offset_mm[2]:
+            raise ValueError(f"mount_offset_jitter_mm must be in [0, mount z = "
+                             f"{self.mount_offset_mm[2]}) so the camera stays above the peg "
+                             f"tip, got {self.mount_offset_jitter_mm}")
+        for name in ("principal_jitter_px", "mount_rotation_jitter_deg"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +234,7 @@ class EnvConfig:
     ft_noise_std: tuple[float, float] = (0.05, 0.002)
     """Per-reading Gaussian noise std of the F/T sensor: (force N, torque N·m)."""
     ft_bias_std: tuple[float, float] = (0.1, 0.004)
-    """Per-episode constant bias std of the F/T sensor: (force N, torque N·m)."""
+    """Std of the F/T sensor's bias, drawn at each reset_task: (force N, torque N·m)."""
     yaw_motion_scale: float = 2.0 / 2.0 * 180.0 / math.pi * 1e-3
     """Metres of motion-towards-the-hole per radian of yaw (default: 2° counts as 2 mm)."""
     yaw_reward: bool = True
@@ -245,8 +266,11 @@ class EnvConfig:
         if not 0 < self.corner_radius_mm < self.peg_size_mm / 2:
             raise ValueError(f"corner_radius_mm must be in (0, peg_size_mm / 2 = "
                              f"{self.peg_size_mm / 2}), got {self.corner_radius_mm}")
+        _check_lengths(self, {"contact_solref": 2, "contact_solimp": 3, "ft_noise_std": 2,
+                              "ft_bias_std": 2})
         positive = ("peg_size_mm", "peg_length_mm", "hole_depth_mm", "max_step_mm",
-                    "timestep", "servo_kp", "moving_mass_kg", "start_height_mm")
+                    "timestep", "servo_kp", "moving_mass_kg", "start_height_mm",
+                    "max_yaw_step_deg", "yaw_motion_scale", "yaw_kp", "yaw_armature")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -269,6 +293,13 @@ class EnvConfig:
                 f"at the largest offset; use >= peg_size_mm / 2 = {self.peg_size_mm / 2}")
         if self.variant == "orientation" and not 0 < self.yaw_range_deg < 45:
             raise ValueError(f"yaw_range_deg must be in (0, 45), got {self.yaw_range_deg}")
+        if min(*self.ft_noise_std, *self.ft_bias_std) < 0:
+            raise ValueError(f"ft_noise_std and ft_bias_std must be >= 0, got "
+                             f"{self.ft_noise_std} and {self.ft_bias_std}")
+        d0, d1, width = self.contact_solimp
+        if not (0 < d0 < 1 and 0 < d1 < 1 and width > 0):
+            raise ValueError(f"contact_solimp (d0, d_width, width) needs d0, d_width in (0, 1) "
+                             f"and width > 0, got {self.contact_solimp}")
         if self.contact_solref[0] < 2 * self.timestep:
             raise ValueError(
                 f"contact_solref time constant {self.contact_solref[0]} s must be >= 2 · "
@@ -307,5 +338,11 @@ class EnvConfig:
 
     @property
     def plate_half_extent_mm(self) -> float:
-        """Half side of the plate: the peg is over solid plate for every offset <= max."""
-        return self.max_offset_mm + self.peg_size_mm / 2 + self.plate_margin_mm
+        """Half side of the plate: the peg is over solid plate for every offset <= max, and
+        in the orientation variant for every yaw <= ``yaw_range_deg`` too (the plate turns
+        with the hole: in its frame offset and peg reach ×(cos θ + sin θ))."""
+        turn = 1.0
+        if self.orientation:
+            yaw = math.radians(self.yaw_range_deg)
+            turn = math.cos(yaw) + math.sin(yaw)
+        return (self.max_offset_mm + self.peg_size_mm / 2) * turn + self.plate_margin_mm

@@ -3,8 +3,9 @@ simulated robot (``mjx_pih.deploy.sim_robot``), so both report f by the same lin
 
 f = −(MuJoCo's force and torque sensors) + b + σ · ε: the sensors read what the end-effector
 exerts on the peg, f is the environment's wrench on the peg (pressing down reads +z), tared;
-b is a bias drawn once per episode (std ``EnvConfig.ft_bias_std``) and ε fresh unit noise per
-reading (std ``EnvConfig.ft_noise_std``), each a (force N, torque N·m) pair.
+b is a bias drawn at each ``reset_task`` (std ``EnvConfig.ft_bias_std``; the episodes an env
+restarts from its first state keep it, as a sensor's offset stays over a trial) and ε fresh
+unit noise per reading (std ``EnvConfig.ft_noise_std``), each a (force N, torque N·m) pair.
 """
 
 from __future__ import annotations

@@ -113,15 +113,20 @@ def ood_adaptation_tasks(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Tasks at Euclidean offsets ``radii_mm`` from the estimated hole, random directions.
 
+    A radius must pass the training square's corner (``train_offset_mm``·√2), so that no
+    direction lands a hole inside the training distribution.
+
     Returns:
       tasks: ``(len(radii_mm) * per_radius, 3)``.
       radius_mm: ``(len(radii_mm) * per_radius,)`` the radius of each task.
     """
     radii = np.asarray(radii_mm, dtype=np.float64)
-    if not np.all((radii > config.train_offset_mm) & (radii <= config.max_offset_mm)):  # NaN too
+    corner = config.train_offset_mm * np.sqrt(2.0)
+    if not np.all((radii > corner) & (radii <= config.max_offset_mm)):  # NaN too
         raise ValueError(
-            f"OOD adaptation radii must lie in ({config.train_offset_mm}, "
-            f"{config.max_offset_mm}] mm; got {radii_mm}")
+            f"OOD adaptation radii must lie in ({corner:.2f}, {config.max_offset_mm}] mm "
+            f"(beyond the ±{config.train_offset_mm} mm training square's corner, within "
+            f"max_offset_mm); got {radii_mm}")
     rng = _rng(seed, _OOD_ADAPT)
     radius = np.repeat(radii, _positive(per_radius))
     angle = rng.uniform(0.0, 2 * np.pi, radius.size)
@@ -152,7 +157,26 @@ def check_tasks(config: EnvConfig, tasks) -> np.ndarray:
         raise ValueError("tasks carry a yaw error but the env variant is 'position'")
     if np.any(np.abs(tasks[:, 2]) >= np.pi / 4):
         raise ValueError("a task's yaw error is >= 45° (the square hole is 90° symmetric)")
+    reach = plate_reach_mm(config, tasks)
+    solid = config.plate_half_extent_mm - config.plate_margin_mm
+    if np.any(reach > solid * (1 + 1e-5)):
+        i = int(np.argmax(reach))
+        raise ValueError(
+            f"task {i} (yaw {np.degrees(tasks[i, 2]):.1f}°) puts the peg {reach[i]:.2f} mm "
+            f"from the turned plate's centre, past its solid {solid:.2f} mm (yaw beyond "
+            f"yaw_range_deg={config.yaw_range_deg}?); raise max_offset_mm or the yaw range")
     return tasks
+
+
+def plate_reach_mm(config: EnvConfig, tasks: np.ndarray) -> np.ndarray:
+    """How far the peg's footprint at the start reaches from the hole plate's centre along
+    the plate's own axes (the plate turns with the task's yaw), per task, mm."""
+    dx, dy, yaw = (tasks[:, i].astype(np.float64) for i in range(3))
+    c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+    # the start (the origin) in the plate's frame: R(-yaw) · (-d)
+    along = np.maximum(np.abs(np.cos(yaw) * dx + np.sin(yaw) * dy),
+                       np.abs(-np.sin(yaw) * dx + np.cos(yaw) * dy)) / MM
+    return along + config.peg_size_mm / 2 * (c + s)
 
 
 def check_batch(config, tasks):

@@ -90,6 +90,13 @@ def test_orientation_tasks_have_yaw_within_range():
     ({"timestep": 0.004}, "solref"),
     ({"variant": "orientation", "yaw_range_deg": 50.0}, "yaw_range_deg"),
     ({"peg_size_mm": 0.0}, "peg_size_mm"),
+    ({"max_yaw_step_deg": 0.0}, "max_yaw_step_deg"),  # a zero scale divides the yaw input
+    ({"yaw_motion_scale": -1e-3}, "yaw_motion_scale"),  # flips the yaw term of m
+    ({"ft_noise_std": (-0.1, 0.0)}, "ft_noise_std"),
+    ({"ft_bias_std": (0.1,)}, "ft_bias_std must be 2 numbers"),
+    ({"contact_solref": (0.004, 1.0, 2.0)}, "contact_solref must be 2 numbers"),
+    ({"contact_solimp": (0.99, 1.5, 0.00005)}, "contact_solimp"),
+    ({"contact_solimp": (0.99, 0.999, 0.0)}, "contact_solimp"),
 ])
 def test_bad_env_config_raises(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -102,6 +109,10 @@ def test_bad_env_config_raises(kwargs, message):
     ({"pixel_noise_px": -1.0}, "pixel_noise_px"),
     ({"mount_offset_mm": (0.0, 0.0, -5.0)}, "above"),
     ({"min_rim_px": -1.0}, "min_rim_px"),
+    ({"aspect_jitter": 1.0}, "aspect_jitter"),  # fy could reach 0
+    ({"mount_offset_jitter_mm": 130.0}, "mount_offset_jitter_mm"),  # down to the tip
+    ({"principal_jitter_px": -1.0}, "principal_jitter_px"),
+    ({"focal_px": (250.0,)}, "focal_px must be 2 numbers"),
 ])
 def test_bad_camera_config_raises(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -122,6 +133,12 @@ def test_check_tasks_errors():
         tasks_lib.check_tasks(cfg, np.array([[0.0, 0.0, 0.1]]))
     with pytest.raises(ValueError, match="OOD adaptation radii"):
         tasks_lib.ood_adaptation_tasks(cfg, radii_mm=(10.0, 30.0))
+    # 5 mm passes the ±4 mm square's side but not its corner (5.66 mm): some directions
+    # would put the hole inside the training distribution
+    with pytest.raises(ValueError, match="corner"):
+        tasks_lib.ood_adaptation_tasks(cfg, radii_mm=(5.0,))
+    holes, _ = tasks_lib.ood_adaptation_tasks(cfg, radii_mm=(5.7,), per_radius=200)
+    assert np.all(np.max(np.abs(holes[:, :2]), axis=1) > cfg.train_offset_mm * MM)
     with pytest.raises(ValueError, match="OOD range"):
         tasks_lib.ood_tasks(cfg, 4, low_mm=3.0)
     with pytest.raises(ValueError, match=">= 1"):
@@ -133,3 +150,27 @@ def test_plate_covers_largest_offset():
     assert cfg.plate_half_extent_mm >= cfg.max_offset_mm + cfg.peg_size_mm / 2
     bigger = dataclasses.replace(cfg, max_offset_mm=80.0)
     assert bigger.plate_half_extent_mm > cfg.plate_half_extent_mm
+
+
+@pytest.mark.parametrize("variant", ["position", "orientation"])
+def test_peg_footprint_lies_on_the_turned_plate_for_every_allowed_task(variant):
+    """The peg's start footprint (its four corners, the peg unturned at the origin), put in
+    the frame of the plate (centred on the hole, turned by the task's yaw), lies on the
+    plate's solid part for tasks at the largest offset and yaw; a yaw past the range that
+    would put it off is refused."""
+    cfg = EnvConfig(variant=variant)
+    m, half = cfg.max_offset_mm, cfg.peg_size_mm / 2
+    yaws = [0.0] if variant == "position" else np.radians([-cfg.yaw_range_deg, 0.0,
+                                                           cfg.yaw_range_deg])
+    corners = np.array([[sx * half, sy * half] for sx in (-1, 1) for sy in (-1, 1)])
+    solid = cfg.plate_half_extent_mm - cfg.plate_margin_mm
+    for dx in (-m, 0.0, m):
+        for dy in (-m, 0.0, m):
+            for yaw in yaws:
+                tasks_lib.check_tasks(cfg, np.array([[dx * MM, dy * MM, yaw]]))
+                rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+                in_plate = (corners - [dx, dy]) @ rot.T  # R(-yaw) (p - hole)
+                assert np.all(np.abs(in_plate) <= solid + 1e-6), (dx, dy, yaw)
+    if variant == "orientation":
+        with pytest.raises(ValueError, match="turned plate"):
+            tasks_lib.check_tasks(cfg, np.array([[m * MM, m * MM, np.radians(40.0)]]))
