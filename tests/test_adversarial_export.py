@@ -135,6 +135,7 @@ LIMIT_EDITS = {
     "task off the plate": (("train_tasks", 0, 0), 0.2),
     "plate 10 m": (("env_config", "max_offset_mm"), 10_000.0),
     "upgraded marker": (("upgraded_from_version",), 1),
+    "trained without context": (("pearl_config", "use_context"), False),
 }
 
 
@@ -371,6 +372,9 @@ def test_policy_built_from_an_unchecked_manifest_is_refused(exports):
     arrays, _ = ef.read(src)
     with pytest.raises(ef.ExportError, match="step_bound"):
         PearlPolicy(arrays, mutate(manifest, ("step_bound", 0), math.nan))
+    for version in (1, 99, True):  # an old layout is upgraded by read, never taken as it is
+        with pytest.raises(ef.ExportError, match="format_version"):
+            PearlPolicy(arrays, mutate(manifest, ("format_version",), version))
 
 
 def test_constants_match_the_trainer():

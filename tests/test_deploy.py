@@ -291,3 +291,35 @@ def test_format_1_export_reads_with_its_one_scale(exported, tmp_path):
         json.dump(manifest, f)
     with pytest.raises(export_format.ExportError, match="obs_scale must be a number"):
         PearlPolicy.load(old, allow_unsigned=True)
+
+
+@pytest.mark.parametrize("variant", ["OP", "MP"])
+def test_runner_context_is_the_trainers_context(variant, tmp_path):
+    """The runner's (o, a, o′, r|m) and policy input are the trainer's own
+    (``context.context_features`` at ``train.input_scales``), per dimension with yaw: OP's
+    signal r, MP's m, each dimension at its own scale."""
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.pearl.context import Transition, context_features
+    from mjx_pih.pearl.train import input_scales
+
+    env_config = EnvConfig(variant="orientation")
+    pearl = PearlConfig(variant=variant, latent_size=5)
+    env = PegInHoleEnv(env_config)
+    nets = make_networks(pearl.latent_size, env.action_size)
+    params = nets.init(jax.random.PRNGKey(1), env.observation_size, env.action_size,
+                       context_size(env.observation_size, env.action_size))
+    export_params(params, pearl, env_config, str(tmp_path / "e"))
+    policy = PearlPolicy.load(str(tmp_path / "e"))
+    scales = input_scales(env.obs_units, env.unit, pearl)
+    assert len(set(np.round(scales["obs"], 6))) > 1  # yaw's scale is not the position's
+    rng = np.random.default_rng(2)
+    n, size = 20, env.observation_size
+    t = Transition(obs=rng.uniform(-5e-3, 5e-3, (n, size)), action=rng.uniform(-1, 1, (n, size)),
+                   reward=rng.uniform(-9e-3, 0, n), motion=rng.uniform(-2e-3, 2e-3, n),
+                   next_obs=rng.uniform(-5e-3, 5e-3, (n, size)), done=np.zeros(n))
+    signal = t.reward if variant == "OP" else t.motion
+    want = context_features(variant, jax.tree.map(jnp.asarray, t), scales["obs"],
+                            scales["signal"])
+    np.testing.assert_allclose(policy.context_features(t.obs, t.action, t.next_obs, signal),
+                               want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(policy.obs_scale, scales["obs"], rtol=1e-6)

@@ -314,7 +314,11 @@ def validate(manifest) -> dict[str, tuple[int, ...]]:
     for key in REQUIRED:
         if key not in manifest:
             raise ExportError(f"manifest lacks the field {key!r}")
-    _number(manifest["format_version"], "format_version", integer=True)
+    if manifest["format_version"] != FORMAT_VERSION or isinstance(
+            manifest["format_version"], bool):
+        raise ExportError(f"manifest field format_version is "
+                          f"{_show(manifest['format_version'])}, not {FORMAT_VERSION}: read an "
+                          "export with read_manifest, which upgrades older ones it may read")
     variant = _choice(manifest["variant"], "variant", VARIANTS)
     _choice(manifest["sensor"], "sensor", SENSORS)
     latent = _number(manifest["latent_size"], "latent_size", 1, MAX_LATENT, integer=True)
@@ -372,6 +376,10 @@ def validate(manifest) -> dict[str, tuple[int, ...]]:
                           f"{pearl.get('latent_size')!r}, the manifest's latent_size {latent}")
     _choice(pearl.get("motion_source", "privileged"), "pearl_config.motion_source",
             MOTION_SOURCES)
+    if pearl.get("use_context", True) is not True:  # its policy was trained at z = 0
+        raise ExportError("manifest field pearl_config.use_context is "
+                          f"{_show(pearl.get('use_context'))}: an agent trained without a "
+                          "context (z = 0) has no encoder to deploy; the runner would infer z")
     # Configs saved before obs_scaling existed scaled every dimension by the position step.
     obs_scaling = _choice(pearl.get("obs_scaling", "uniform"), "pearl_config.obs_scaling",
                           OBS_SCALINGS)
