@@ -191,8 +191,8 @@ SAC_REWARDS = {"m": ("sac", ""), "r": ("sac_r", " (reward r)")}
 
 
 def sac_curve(env, base, task, iterations, trials, key, reward="m"):
-    """SAC from scratch on one task with reward ``reward`` (m or r): success of the
-    deterministic policy after each iteration."""
+    """SAC from scratch on one task with reward ``reward`` (m or r): success after each
+    iteration, actions sampled from the policy as in the comparison's other curves."""
     config = dataclasses.replace(sac_from_scratch(reward, **base), iterations=iterations)
     length = env.config.episode_length
     tasks = jnp.asarray(task)[None]
@@ -237,6 +237,8 @@ def figure_baselines(setting: dict) -> dict:
 
 
 INSTANCES = (("final", "curves"), ("best", "curves_best"))
+OP_FAILS = 0.2
+"""The OOD claim's "OP fails": OP's success at the last step at most this."""
 """Which agent a claim row measures: the final params, or each seed's best instance by the
 paper's test on the training tasks (``train_variant``'s ``eval_every``), and where its curves
 are kept in a setting."""
@@ -264,9 +266,11 @@ def _claims(setting, data, curves, instance, level):
         entry = curves.get(variant, {}).get("sets", {}).get(task_set, {}).get(mode)
         return None if entry is None else entry["mean"][step - 1]
 
-    def row(claim, measured, reached, variants):
+    def row(claim, measured, reached, variants, steps=k):
         entry = {"setting": setting, "instance": instance, "claim": claim,
                  "measured": measured, "reached": reached}
+        if steps is not None:  # the adaptation steps the measured value stands at
+            entry["steps"] = steps
         if instance == "best":
             entry["best_iteration_per_seed"] = {
                 v: data["best"][v].get("iteration_per_seed") for v in variants
@@ -282,8 +286,8 @@ def _claims(setting, data, curves, instance, level):
         last = data["adapt_steps"]
         mp, op = at("MP", "OOD", "single", last), at("OP", "OOD", "single", last)
         rows.append(row("MP >= 80% on OOD tasks where OP fails", {"MP": mp, "OP": op},
-                        mp is not None and op is not None and mp >= 0.8 and op < mp,
-                        ["MP", "OP"]))
+                        mp is not None and op is not None and mp >= 0.8
+                        and op <= OP_FAILS, ["MP", "OP"], steps=last))
         mr, mpv = at("MR", "test", "single"), at("MP", "test", "single")
         rows.append(row("MR below MP (test, single, 100 steps)", {"MR": mr, "MP": mpv},
                         mr is not None and mpv is not None and mr < mpv, ["MR", "MP"]))
@@ -303,7 +307,9 @@ def _claims(setting, data, curves, instance, level):
                              "SAC_tasks_reaching_90pct": len(reached),
                              "SAC_tasks": len(sac_steps), "ratio": ratio},
                             ratio is not None and ratio >= 5.0
-                            or (mp_steps is not None and not reached), ["MP"]))
+                            or (mp_steps is not None and not reached
+                                and min(s[-1] for s in sac["env_steps"]) >= 5 * mp_steps),
+                            ["MP"], steps=None))
     else:
         for mode in ("trajectory", "single"):
             mp, op = at("MP", "test", mode), at("OP", "test", mode)
@@ -359,6 +365,31 @@ def print_sweep(sweep: dict, steps: int) -> None:
 
 
 MERGED = ("curves", "curves_best", "best", "paper_test", "timing_s")
+PER_VARIANT_CONFIG = ("variant", "use_context")
+"""The PearlConfig fields merged parts may differ in: the variant's own."""
+
+
+def check_mergeable(first: dict, with_curves: dict | None, part: dict) -> None:
+    """A part of a merge must have been evaluated as the parts before it (``first``, and
+    ``with_curves``: the first with learner curves): the same step budget and trials,
+    and for curves the same seeds, task sets and learner settings (a field one side does not
+    record is unknown, not a difference). Raises ValueError naming what differs."""
+    for field in ("adapt_steps", "trials"):
+        if first.get(field) != part.get(field):
+            raise ValueError(f"{field} {part.get(field)} against {first.get(field)}")
+    if with_curves is None or not part.get("curves"):
+        return  # a baseline-only part (SAC from scratch) has no curves to compare
+    if with_curves.get("seeds") != part.get("seeds"):
+        raise ValueError(f"seeds {part.get('seeds')} against {with_curves.get('seeds')}")
+    ref = next(iter(with_curves["curves"].values()))["sets"]
+    for name, entry in next(iter(part["curves"].values()))["sets"].items():
+        if name in ref and ref[name].get("tasks_mm") != entry.get("tasks_mm"):
+            raise ValueError(f"other {name} tasks")
+    a, b = with_curves.get("pearl_config", {}), part.get("pearl_config", {})
+    differ = sorted(k for k in set(a) & set(b)
+                    if k not in PER_VARIANT_CONFIG and a[k] != b[k])
+    if differ:
+        raise ValueError(f"other learner settings: {', '.join(differ)}")
 """A setting's per-variant entries, which ``--merge`` joins over files."""
 
 
@@ -424,21 +455,43 @@ def main(argv=None) -> int:
         for path in files:
             with open(path) as f:
                 parts.append(json.load(f))
-        settings = {}
+        settings, firsts, with_curves = {}, {}, {}
         for path, part in zip(files, parts):  # one file per setting, or per variant of one
             for name, setting in part["settings"].items():
                 into = settings.setdefault(name, {**setting, **{k: {} for k in MERGED}})
-                # Results from before the field was recorded carry no env_config.
-                if "env_config" in setting and into.setdefault(
-                        "env_config", setting["env_config"]) != setting["env_config"]:
-                    parser.error(f"--merge: {path} ran {name} on another env config than "
-                                 "the files before it; merge only one env's results")
+                try:
+                    check_mergeable(firsts.setdefault(name, setting),
+                                    with_curves.get(name), setting)
+                    # older results did not record their env config
+                    if "env_config" in setting and into.setdefault(
+                            "env_config", setting["env_config"]) != setting["env_config"]:
+                        raise ValueError("another env config than the parts before it")
+                    if setting.get("curves"):
+                        with_curves.setdefault(name, setting)
+                except ValueError as err:
+                    parser.error(f"--merge: {path}'s {name}: {err}; merge only results "
+                                 "of one evaluation")
                 for key in MERGED:  # per variant: the parts' variants side by side
                     into[key].update(setting.get(key, {}))
                 for key in [k for k, _ in SAC_REWARDS.values()] + ["spiral"]:
                     if key in setting:
                         into[key] = setting[key]
-        merged = {**parts[0], "settings": settings, "merged_from": files,
+        for name, setting in with_curves.items():  # the learners', not a baseline's
+            settings[name].update({k: setting[k] for k in ("seeds", "pearl_config")
+                                   if k in setting})
+        # each part's own machine, commit and command; the header names this merge
+        provenance = [{"file": f, "variants": sorted({v for st in p["settings"].values()
+                                                      for v in st.get("curves", {})}),
+                       **{k: p.get(k) for k in ("device", "jax", "commit", "command")}}
+                      for f, p in zip(files, parts)]
+        header = run_header("compare_variants", "benchmarks.compare_variants", argv,
+                            args.commit)
+        for field in ("platform", "host", "jax", "mujoco", "mujoco_mjx"):  # the parts' own
+            header.pop(field, None)
+        merged = {**header,
+                  **{k: " + ".join(dict.fromkeys(p[k] or "unknown" for p in provenance))
+                     for k in ("device", "commit")},
+                  "settings": settings, "merged_from": files, "parts": provenance,
                   "wall_clock_s_parts": [p.get("wall_clock_s") for p in parts],
                   "devices": sorted({p.get("device") for p in parts}),
                   "complete": all(p.get("complete", True) for p in parts)}
@@ -607,6 +660,13 @@ def main(argv=None) -> int:
             "seeds in one run")
         run = train(base, "sweep", points=points)
         names = [point_name(p) for p in points]
+        # the training's paper tests and timing, kept before the long evaluation
+        setting["sweep"] = {"variant": base.variant, "fields": list(SWEEPABLE),
+                            "points": [{"name": n, "paper_test": instance_record(run, j)[1]}
+                                       for j, n in enumerate(names)],
+                            "timing_s": {"train": run.train_s,
+                                         "paper_test_during_training": run.paper_test_s}}
+        record(complete=False)
         final, best, eval_s = curves_of(run, {n: base.variant for n in names})
         spreads = [spread_of(run.trainer, params, base.variant) for params in
                    (run.state.params, None if run.best is None else run.best.params)]

@@ -52,6 +52,46 @@ def resolve(data, path: list):
     return node
 
 
+def derived(data: dict, path: list) -> dict:
+    """The steps and instance a path's value stands at, where the file says so itself: a
+    curve's index, a claim row's own fields, the file's step budget, its export's snapshot."""
+    out = {}
+    if len(path) >= 2 and path[-2] == "mean" and isinstance(path[-1], int):
+        out["steps"] = path[-1] + 1
+    if path and path[0] == "claims":
+        claim = resolve(data, path[:2])
+        out.setdefault("instance", claim.get("instance", "final"))
+        if "steps" in claim:
+            out.setdefault("steps", claim["steps"])
+        return out
+    for field in ("steps", "adapt_steps"):
+        if isinstance(data.get(field), int):
+            out.setdefault("steps", data[field])
+            break
+    export = data.get("export_dir") or data.get("export")
+    if isinstance(export, str):
+        wheres = [export, os.path.join(ROOT, export)]
+        if "benchmarks/" in export:  # an absolute path on the machine that measured it
+            wheres.append(os.path.join(ROOT, export[export.index("benchmarks/"):]))
+        for where in wheres:
+            manifest = os.path.join(where, "manifest.json")
+            if os.path.isfile(manifest):
+                snapshot = load(manifest).get("checkpoint")
+                if snapshot:
+                    out["instance"] = snapshot
+                break
+    return out
+
+
+def check_derived(row: dict, data: dict) -> None:
+    """A row's hand-typed steps and instance must agree with what its file says."""
+    for path in row["paths"]:
+        for field, value in derived(data, path).items():
+            if row.get(field) not in (None, "—") and row[field] != value:
+                raise RecordError(f"{row['claim']}: the index says {field} {row[field]!r}, "
+                                  f"{row['file']} says {value!r} at {path}")
+
+
 def fmt(value, kind: str) -> str:
     """A value as the README shows it."""
     if kind == "fraction":  # [part, whole]: "2 of 4"
@@ -92,15 +132,17 @@ def rows(index_path: str = INDEX) -> list[dict]:
             values = [resolve(data, p) for p in row["paths"]]
         except RecordError as err:
             raise RecordError(f"{row['claim']}: {row['file']}: {err}") from None
+        check_derived(row, data)
         value = values[0] if len(values) == 1 else values
-        device = data.get("device", "?")
-        if "device_from" in row:  # a merged value measured on several machines: name them all
-            device = " + ".join(dict.fromkeys(
-                load(os.path.join(os.path.dirname(index_path), f)).get("device", "?")
-                for f in row["device_from"]))
+        device, commit, command = (data.get(k, "?") for k in ("device", "commit", "command"))
+        if "device_from" in row:  # a merged value measured on several runs: name them all
+            sources = [load(os.path.join(os.path.dirname(index_path), f))
+                       for f in row["device_from"]]
+            device, commit = (" + ".join(dict.fromkeys(d.get(k, "?") for d in sources))
+                              for k in ("device", "commit"))
+            command = [d.get("command", "?") for d in sources]
         out.append({**row, "value": value, "measured": fmt(value, row["format"]),
-                    "device": device, "commit": data.get("commit", "?"),
-                    "command": data.get("command", "?")})
+                    "device": device, "commit": commit, "command": command})
     return out
 
 

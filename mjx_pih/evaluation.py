@@ -57,6 +57,9 @@ def grouped_adaptation_curves(trainer, params, groups: dict[str, str],
       params: a leading axis of ``len(groups) · seeds`` runs, group-major.
       groups: {name: context variant of its runs}, in the runs' order.
     Returns {name: curves}; every group gets the seed keys of ``adaptation_curves``."""
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        raise ValueError(f"adaptation modes {unknown}: not among {MODES}")
     runs = jax.tree.leaves(params)[0].shape[0]
     if runs % len(groups):
         raise ValueError(f"{runs} runs do not split into {len(groups)} groups")
@@ -73,12 +76,14 @@ def grouped_adaptation_curves(trainer, params, groups: dict[str, str],
                   "sets": {name: {"tasks_mm": (a[:, :2] * 1e3).tolist()}
                            for name, a in zip(names, arrays)}}
               for g, v in groups.items()}
-    for index, mode in enumerate(modes):
+    for mode in modes:
         def one(p, k, code, mode=mode):
             result = adapt(trainer, p, all_tasks, k, steps, mode, trials, variant=code)
             return result.first_success, result.returns
 
-        keys = jnp.tile(jax.random.split(jax.random.fold_in(key, index), seeds),
+        # a mode's keys by the mode, not its place in `modes`: a call for one mode alone
+        # gives that mode's curves of the call for all
+        keys = jnp.tile(jax.random.split(jax.random.fold_in(key, MODES.index(mode)), seeds),
                         (len(groups), 1))
         first, returns = map(np.asarray, jax.jit(jax.vmap(one))(params, keys, codes))
         k = np.arange(1, steps + 1)

@@ -180,3 +180,79 @@ def test_sweep_table_prints_each_point_and_instance(capsys):
     assert len(lines) == 3 and "final" in lines[1] and "best" in lines[2]
     assert "train 1.00 / 0.00" in lines[1] and "OOD 1.00" in lines[1]
     assert "sigma 0.060 / 0.300" in lines[1]
+
+
+def _part(tmp_path, variant, name=None, **fields):
+    """One variant's result file for --merge, at the setting's fields ``fields``."""
+    setting = {"adapt_steps": 150, "trials": 20, "seeds": 3,
+               "pearl_config": {"variant": variant, "kl_weight": 0.1},
+               "curves": {variant: _variant(40, 60, 120)}, "timing_s": {variant: {}}}
+    setting.update(fields)
+    path = tmp_path / f"compare_position_{name or variant}.json"
+    path.write_text(json.dumps({"device": f"gpu-{variant}", "commit": f"c{variant}",
+                                "command": f"train {variant}", "wall_clock_s": 1.0,
+                                "settings": {"position": setting}}))
+    return str(path)
+
+
+def test_merge_refuses_parts_of_another_evaluation(tmp_path, capsys):
+    """Parts evaluated at other step budgets, trials, seeds, tasks or learner settings do
+    not make one table; the variant's own fields and unrecorded ones may differ."""
+    import pytest
+
+    from benchmarks import compare_variants
+
+    other_tasks = _variant(40, 60, 120)
+    other_tasks["sets"]["test"]["tasks_mm"] = [[1.0, 2.0]]
+    mp = _part(tmp_path, "MP")
+    for fields, message in (({"adapt_steps": 100}, "adapt_steps 100 against 150"),
+                            ({"trials": 10}, "trials 10 against 20"),
+                            ({"seeds": 2}, "seeds 2 against 3"),
+                            ({"curves": {"OP": other_tasks}}, "other test tasks"),
+                            ({"pearl_config": {"variant": "OP", "kl_weight": 1.0}},
+                             "other learner settings: kl_weight")):
+        op = _part(tmp_path, "OP", **fields)
+        with pytest.raises(SystemExit):
+            compare_variants.main(["--merge", mp, op, "--out-dir", str(tmp_path / "m")])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "m" / "compare_merged.json").exists()
+    # a baseline-only part (no curves) of the same evaluation, and an unrecorded field
+    sac = _part(tmp_path, "OP", name="sac", curves={}, seeds=1, pearl_config={"hidden": 1},
+                sac={"env_steps": [[100]], "success": [[1.0]]})
+    op = _part(tmp_path, "OP", pearl_config={"variant": "OP"})
+    assert compare_variants.main(["--merge", mp, op, sac, "--out-dir",
+                                  str(tmp_path / "m")]) == 0
+    merged = json.loads((tmp_path / "m" / "compare_merged.json").read_text())
+    assert merged["commit"] == "cMP + cOP" and merged["device"] == "gpu-MP + gpu-OP"
+    assert [p["command"] for p in merged["parts"]] == ["train MP", "train OP", "train OP"]
+    assert [p["variants"] for p in merged["parts"]] == [["MP"], ["OP"], []]
+    assert merged["settings"]["position"]["seeds"] == 3
+    assert "--merge" in merged["command"]
+
+
+def test_ood_claim_needs_op_to_fail_and_rows_name_their_steps():
+    def ood(at):  # success `at` on the OOD tasks from step 1
+        curve = _variant(40, 60, None)
+        curve["sets"]["OOD"]["single"]["mean"] = [at] * 150
+        return curve
+
+    result = {"settings": {"position": {"adapt_steps": 150,
+                                        "curves": {"MP": ood(0.85), "OP": ood(0.79)}}}}
+    rows = {r["claim"]: r for r in claims(result)}
+    assert not rows["MP >= 80% on OOD tasks where OP fails"]["reached"]  # OP did not fail
+    assert rows["MP >= 80% on OOD tasks where OP fails"]["steps"] == 150
+    assert rows["MP 100% on test tasks within ~100 steps (single)"]["steps"] == 100
+    result["settings"]["position"]["curves"]["OP"] = ood(0.1)
+    assert {r["claim"]: r for r in claims(result)}[
+        "MP >= 80% on OOD tasks where OP fails"]["reached"]
+
+
+def test_sac_claim_without_a_task_reaching_90_needs_5x_the_budget():
+    """No SAC task reaching 90 % supports "SAC needs >= 5x" only if SAC had the steps."""
+    for budget, reached in ((200, False), (300, True)):  # MP reaches 90 % at step 60
+        result = {"settings": {"position": {
+            "adapt_steps": 150, "curves": {"MP": _variant(40, 60, 120)},
+            "sac": {"env_steps": [[budget // 2, budget]], "success": [[0.0, 0.5]]}}}}
+        row = {r["claim"]: r for r in claims(result)}[
+            "SAC from scratch needs >= 5x MP's steps (to 90%)"]
+        assert row["reached"] is reached and "steps" not in row

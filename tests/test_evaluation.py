@@ -69,6 +69,20 @@ def test_joint_curves_equal_one_call_per_variant(trained):
                                 jax.random.PRNGKey(1))
 
 
+def test_one_mode_alone_gives_that_modes_curves(trained, curves):
+    """A call for the trajectory mode alone draws what the call for both modes drew."""
+    env, tasks, params = trained
+    alone = adaptation_curves(make_trainer(env, TINY, tasks), params, {"training": tasks},
+                              steps=25, trials=2, key=jax.random.PRNGKey(1),
+                              modes=("trajectory",))
+    assert "single" not in alone["sets"]["training"]
+    np.testing.assert_allclose(alone["sets"]["training"]["trajectory"]["per_seed"],
+                               curves["sets"]["training"]["trajectory"]["per_seed"])
+    with pytest.raises(ValueError, match="adaptation modes"):
+        adaptation_curves(make_trainer(env, TINY, tasks), params, {"training": tasks},
+                          steps=25, trials=2, key=jax.random.PRNGKey(1), modes=("spiral",))
+
+
 def test_curves_shapes_and_ranges(curves):
     assert curves["seeds"] == 2 and curves["steps"] == 25
     for name in ("training", "test"):

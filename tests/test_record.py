@@ -72,3 +72,27 @@ def test_cli_prints_the_table_and_names_a_missing_file(tmp_path, capsys):
         {"claim": "c", "paper": "—", "file": "absent.json", "format": "count", "paths": [[]]}]}))
     assert record.main(["--index", str(tmp_path / "index.json")]) == 2
     assert "absent.json" in capsys.readouterr().err
+
+
+def test_hand_typed_steps_and_instance_must_agree_with_the_file(tmp_path):
+    """A row's steps and instance are checked against what its file says: a curve's index,
+    a claim row's own fields, the file's step budget."""
+    (tmp_path / "r.json").write_text(json.dumps({
+        "device": "cpu", "commit": "c", "adapt_steps": 150,
+        "curve": {"mean": [0.5] * 150},
+        "claims": [{"claim": "x", "instance": "best", "steps": 100, "measured": 0.9}]}))
+    row = {"claim": "c", "paper": "—", "file": "r.json", "format": "percent"}
+
+    def check(**fields):
+        (tmp_path / "index.json").write_text(json.dumps({"rows": [{**row, **fields}]}))
+        return record.rows(str(tmp_path / "index.json"))
+
+    assert check(paths=[["curve", "mean", 99]], steps=100)
+    with pytest.raises(record.RecordError, match="steps 150.*says 100"):
+        check(paths=[["curve", "mean", 99]], steps=150)
+    assert check(paths=[["claims", {"claim": "x"}, "measured"]], steps=100, instance="best")
+    with pytest.raises(record.RecordError, match="instance 'final'.*says 'best'"):
+        check(paths=[["claims", {"claim": "x"}, "measured"]], steps=100, instance="final")
+    with pytest.raises(record.RecordError, match="steps 100.*says 150"):
+        check(paths=[["adapt_steps"]], steps=100)
+    assert check(paths=[["adapt_steps"]], format="count")  # no steps typed: nothing to check
