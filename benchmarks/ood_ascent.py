@@ -187,6 +187,7 @@ def measure(exports: list, loaded: list, args, config: OODConfig, sweep: list,
         if args.plot:
             plot(result, args.plot)
 
+    save()  # the holes and settings, before the first long program
     if args.reach:
         for i, agent in enumerate(agents):
             start = time.perf_counter()
