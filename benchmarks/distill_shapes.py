@@ -97,6 +97,10 @@ MOTION_NOTES = {
               "moves whose features were missed are left out of the teacher's posteriors"}
 
 
+COLLECTION_ROBOT_SEED = 1_000_000
+"""Collection robots' seeds start here, apart from the deployment robot's --seed."""
+
+
 def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = False) -> dict:
     """``mjx-pih-deploy`` on ``shape``: the summary's success, steps and stops, and each
     episode's hole, success and steps (the success-against-steps curves need them)."""
@@ -196,8 +200,10 @@ def run(args) -> dict[str, dict]:
     results = {}
     for i, shape in enumerate(args.shapes):
         t0 = time.perf_counter()
-        robot = SimRobot(env_config, seed=args.seed + i, render=args.motion == "camera",
-                         shape=shape)
+        # the collection robot's own stream: not the deployment robot's (mjx-pih-deploy
+        # --seed args.seed) nor the collection's sampling (seed args.seed + i)
+        robot = SimRobot(env_config, seed=COLLECTION_ROBOT_SEED + 100 * args.seed + i,
+                         render=args.motion == "camera", shape=shape)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
                                 config.prior_episodes, config.posterior_episodes,
                                 config.context_batch, seed=args.seed + i,
