@@ -14,7 +14,8 @@ written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's comma
 ``--episodes`` trials on training and on test holes, within ``--adapt-steps``, beside
 
 * the undistilled F/T encoder (the floor: what the policy does on an uninformed z),
-* the F/T encoder distilled on CPSH in the MJX env (``distill.distill``, the same budget):
+* the F/T encoder distilled on CPSH in the MJX env (``distill.distill``, on ``--samples``
+  moves, without the DAgger rounds' and without taring, deployed tared as the others):
   transfer to a shape it never saw,
 * the teacher itself fed privileged m on S (``--privileged-m``): the ceiling of its policy.
 
@@ -229,8 +230,11 @@ def run(args) -> dict[str, dict]:
             dagger.append({"samples": samples, "seconds": time.perf_counter() - t1,
                            "trial_success": extra_data.prior_success,
                            "safety_stops": extra_data.safety_stops})
+            rate = extra_data.prior_success
             print(f"{shape}: DAgger round {r + 1}'s encoder inserted "
-                  f"{extra_data.prior_success:.0%} of its collection trials", flush=True)
+                  + ("no trial ran to its end (the budget cut them)" if rate is None
+                     else f"{rate:.0%} of the collection trials that ran to their end"),
+                  flush=True)
         own = write(agent, shape, extra)
         ft = np.abs(data.alternative["force_torque"]).reshape(-1, 6)
         row = {"collection_s": collect_s, "distill_s": time.perf_counter() - t0 - collect_s,

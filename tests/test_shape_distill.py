@@ -227,7 +227,13 @@ def test_adaptive_collection_stores_deployment_trials_and_merges(teacher, env_co
     assert np.all(data.actual["obs"][:, 0, 2] == pytest.approx(start_z))
     after_done = data.actual["obs"][:, 1:][done[:, :-1]]
     np.testing.assert_allclose(after_done[:, 2], start_z, atol=1e-6)
-    assert 0.0 <= data.prior_success <= 1.0
+    # trial success counts the trials that ran to their end: inserted, or all 30 moves;
+    # the last trial of a task that inserted earlier was cut by the task's 30 moves
+    hits = int(done.sum())
+    missed = sum(int(not d.any()) for d in done)  # whole 30-move trials without insertion
+    want = hits / (hits + missed) if hits + missed else None
+    assert data.prior_success == pytest.approx(want) if want is not None \
+        else data.prior_success is None
     joined = merge(gpgh_data, data)
     assert joined.actual["obs"].shape[:2] == (len(TASKS), SAMPLES // len(TASKS) + 30)
     np.testing.assert_array_equal(joined.alternative["force_torque"][:, -30:],
@@ -382,8 +388,8 @@ def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path,
     assert result["dagger_rounds"] == [10, 6]
     assert result["distill_samples_total"] == 116
     assert [r["samples"] for r in result["distillation"]["dagger"]] == [10, 6]
-    for r in result["distillation"]["dagger"]:
-        assert 0.0 <= r["trial_success"] <= 1.0
+    for r in result["distillation"]["dagger"]:  # None: every trial was cut by the budget
+        assert r["trial_success"] is None or 0.0 <= r["trial_success"] <= 1.0
     samples = {}
     for name in ("CPSH_round1", "CPSH_round2", "CPSH"):
         with open(tmp_path / "exports" / name / "manifest.json") as f:

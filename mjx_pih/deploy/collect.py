@@ -49,7 +49,7 @@ MOTIONS = ("privileged", "camera")  # where the actual context's m comes from
 class RobotCollection(NamedTuple):
     actual: dict[str, np.ndarray]  # ACTUAL_FIELDS, leaves (tasks, n, ...)
     alternative: dict[str, np.ndarray]  # ALTERNATIVE_FIELDS, leaves (tasks, n, ...)
-    prior_success: float  # fraction of runs that inserted in the prior phase
+    prior_success: float | None  # fraction of runs that inserted in the prior phase
     posterior_success: float  # the same in the posterior phase (0 without one)
     safety_stops: int  # moves the safety layer halted (not stored; the episode restarted)
     known: np.ndarray  # (tasks, n) bool: the move's m is known (camera m: both detections)
@@ -113,9 +113,17 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
     rows, inserted, stops, in_episode = [], False, 0, 0
 
     def restart():  # a new episode at the start pose; the F/T tared there if asked
-        robot.reset(task)
-        if tare:
-            safe.tare(tare)
+        nonlocal stops
+        while True:
+            robot.reset(task)
+            try:
+                if tare:
+                    safe.tare(tare)
+                break
+            except SafetyStop:  # a force while taring: a tolerated stop, reset again
+                stops += 1
+                if stops > max_stops:
+                    raise
         sense.start(safe.pose())
 
     restart()
@@ -143,10 +151,16 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
             restart()
             in_episode = 0
         elif in_episode >= setup.episode_length and len(rows) < moves:
-            return_to_start(safe, setup.start)
-            if tare:
-                safe.tare(tare)
-            sense.start(safe.pose())
+            try:
+                return_to_start(safe, setup.start)
+                if tare:
+                    safe.tare(tare)
+                sense.start(safe.pose())
+            except SafetyStop:  # could not return or tare: a tolerated stop, a reset
+                stops += 1
+                if stops > max_stops:
+                    raise
+                restart()
             in_episode = 0
     return rows, inserted, stops
 
@@ -295,7 +309,9 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
         episode (``SafeRobot.tare``).
       motion: the actual context's m, ``"privileged"`` or ``"camera"`` (``MOTIONS``).
     Returns:
-      ``RobotCollection``; ``prior_success`` is the fraction of trials that inserted
+      ``RobotCollection``; ``prior_success`` is the fraction of the trials that ran to
+      their end (inserted, or spent ``trial_steps``) that inserted, None if none did:
+      trials cut by the task's share of moves or by a safety stop count neither way
       (``posterior_success`` 0).
     Raises:
       ValueError for a reward-context actor, a robot without F/T or the m source, or bad
@@ -320,28 +336,36 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
     rng = np.random.default_rng(seed)
     sense = _Motion(robot, setup, motion)
     actual, alternative, known = [], [], []
-    trials = hits = stops = 0
+    complete = hits = stops = 0
     for task in tasks:
         rows, task_stops = [], 0
+
+        def stopped(err: SafetyStop):  # a tolerated stop ends the trial; past max_stops,
+            nonlocal task_stops            # the collection
+            task_stops += 1
+            if task_stops > max_stops:
+                raise err
+
         while len(rows) < per_task:
             adapter = Adapter(actor, "single", seed=int(rng.integers(2**31)))
             robot.reset(task)
-            if ft_tare:
-                safe.tare(ft_tare)
+            try:
+                if ft_tare:
+                    safe.tare(ft_tare)
+            except SafetyStop as err:
+                stopped(err)
+                continue
             sense.start(safe.pose())
-            trials += 1
             in_episode = 0
             for step in range(trial_steps):
                 if len(rows) >= per_task:
-                    break
+                    break  # the task's share is spent: a cut trial, neither hit nor miss
                 pose = safe.pose()
                 action = adapter.act(pose)
                 try:
                     safe.command(action)
-                except SafetyStop:
-                    task_stops += 1
-                    if task_stops > max_stops:
-                        raise
+                except SafetyStop as err:
+                    stopped(err)
                     break  # the halted move is not stored; a new trial starts
                 nxt = safe.pose()
                 m, m_known = sense.after_move(pose, nxt, safe)
@@ -357,11 +381,18 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                     adapter.observe(pose, action, nxt, m, ended, informative=m_known)
                 if done:
                     hits += 1
+                    complete += 1
                     break
-                if in_episode >= setup.episode_length and step + 1 < trial_steps:
-                    return_to_start(safe, setup.start)
-                    if ft_tare:
-                        safe.tare(ft_tare)
+                if step + 1 == trial_steps:
+                    complete += 1  # ran its whole budget without inserting
+                elif in_episode >= setup.episode_length:
+                    try:
+                        return_to_start(safe, setup.start)
+                        if ft_tare:
+                            safe.tare(ft_tare)
+                    except SafetyStop as err:
+                        stopped(err)
+                        break
                     sense.start(safe.pose())
                     in_episode = 0
         stops += task_stops
@@ -372,7 +403,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
     return RobotCollection(
         {k: np.stack([a[k] for a in actual]) for k in ACTUAL_FIELDS},
         {k: np.stack([f[k] for f in alternative]) for k in ALTERNATIVE_FIELDS},
-        hits / trials, 0.0, stops, np.stack(known))
+        hits / complete if complete else None, 0.0, stops, np.stack(known))
 
 
 def merge(*collections: RobotCollection) -> RobotCollection:

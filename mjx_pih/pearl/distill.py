@@ -25,8 +25,8 @@ buffers, the teacher's side under stop_gradient. Why this direction: KL(p ‖ q)
 student's mean error by the student's own precision and grows without bound as the student's
 variance shrinks below the teacher's, so where f cannot tell what m tells (the peg in free air,
 where f is bias and noise) the student is pushed to stay broad, and adaptation keeps exploring
-rather than acting on a confident wrong z; the reverse KL(q ‖ p) is mode-seeking and lets a
-student that is narrower than the teacher off. Both vanish only at q = p.
+rather than acting on a confident wrong z; the reverse KL(q ‖ p) penalises that narrowing
+far more weakly (as −log σ_q², not 1/σ_q²). Both vanish only at q = p.
 """
 
 from __future__ import annotations
