@@ -34,7 +34,7 @@ move"), then the reach maps and plain adaptation:
 
 All exports (alike: one env, one network shape) run as one batch: the ascent of every
 export, setting, hole and trial is one program, plain adaptation another — on a GPU the env
-step's latency (~35–50 ms per batched step at 1–4 k envs, env_throughput_h100_5d62a98.json),
+step's latency (~35–50 ms per batched step at 1–4 k envs, record/env/env_throughput_h100.json),
 not the batch, bounds them, so 7 000 steps take ≥ 4–6 min whatever the batch (4 050:
 ≥ 2.5–3.5 min). ``--max-s`` is checked between programs (reach maps, ascent, plain
 adaptation); the JSON is written after each, marked ``partial`` until the end.

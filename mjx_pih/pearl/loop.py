@@ -1092,8 +1092,9 @@ def restore_params(run_dir: str, env, config: PearlConfig, train_tasks=None,
     A batch run (``run`` with seeds) restores with its leading axis of instances, or only
     instance ``instance`` (then as a one-instance run's state).
 
-    ``best``: the Snapshot (params, env_steps, grad_steps) of the iteration with the highest
-    training-task success instead (``run_dir/best``); ``step`` must then be None.
+    ``best``: the Snapshot (params, env_steps, grad_steps) of the iteration whose training-task
+    evaluation scored best (``run_dir/best``; the run's ``select_by``) instead; ``step``
+    must then be None.
     A checkpoint is verified against its checksums first; without ``step`` the newest one
     that verifies is taken (stderr says which were skipped and why).
 
