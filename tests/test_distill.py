@@ -360,3 +360,31 @@ def test_collection_checks_the_task_count():
     with pytest.raises(ValueError, match="num_tasks=3"):
         distill(trainer, trainer.init(jax.random.PRNGKey(0)).params, tasks,
                 jax.random.PRNGKey(1), config)
+
+
+def test_the_two_contexts_are_drawn_independently(monkeypatch):
+    """Each step draws the actual and the alternative context with keys of their own (the
+    two posteriors see different transitions of a task), the known flags with the actual
+    context's key (the flags of the very transitions drawn)."""
+    from mjx_pih.pearl import distill
+
+    drawn = []
+    sample = distill.buffers.sample
+
+    def spy(buffer, key, *args, **kwargs):
+        drawn.append(key)
+        return sample(buffer, key, *args, **kwargs)
+
+    monkeypatch.setattr(distill.buffers, "sample", spy)
+    encoder = ContextEncoder(latent_size=2, hidden=(8,))
+    teacher = encoder.init(jax.random.PRNGKey(30), jnp.zeros((1, 2 * OBS + ACT + 1)))
+    student = init_student(jax.random.PRNGKey(31), encoder, OBS, ACT)
+    actual, alternative = synthetic(jax.random.PRNGKey(32), [-1.0, 1.0], 16)
+    config = DistillConfig(num_tasks=2, meta_batch=2, context_batch=4, steps=2,
+                           learning_rate=1e-3)
+    train = make_train_student(encoder, config, teacher_of, student_of)
+    clean = buffers.filled(actual)
+    train(jax.random.PRNGKey(33), teacher, student, clean, buffers.filled(alternative),
+          known_buffer(np.ones((2, 16), bool), clean))
+    assert len(drawn) == 3  # traced once: actual, alternative, known
+    assert drawn[0] is not drawn[1] and drawn[2] is drawn[0]
