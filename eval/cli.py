@@ -1,8 +1,9 @@
 """``mjx-pih-eval``: adaptation curves of trained runs, as JSON and figures.
 
-Each ``--run-dir`` is one seed of the same variant; their curves are averaged (std bands).
+Each ``--run-dir`` is one seed of the same variant, or a run of several seeds
+(``mjx-pih-train --seeds N``: each of its seeds counts); their curves are averaged (std bands).
 
-  mjx-pih-eval --run-dir runs/MP_paper_s0 runs/MP_paper_s1 --out results/mp --variant MP
+  mjx-pih-eval --run-dir runs/mp_paper --out results/mp --variant MP
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def parse_args(argv=None):
     parser.add_argument("--latent-size", type=bounded_int(1, 1024), default=None,
                         help="expected (checked)")
     parser.add_argument("--best", action="store_true",
-                        help="evaluate each run's best snapshot (highest training-task success) "
-                             "instead of its latest checkpoint")
+                        help="evaluate each run's best snapshot (the best training-task "
+                             "evaluation, by the run's --select-by) instead of its latest "
+                             "checkpoint")
     parser.add_argument("--baselines", default=None, metavar="FILE",
                         help="baselines for the success figure: a JSON {label: baseline} as "
                              "benchmarks/compare_variants writes (baselines_<setting>.json)")
@@ -77,7 +79,7 @@ def main(argv=None) -> int:
     from mjx_pih import tasks as tasks_lib
     from mjx_pih.env import PegInHoleEnv
     from mjx_pih.evaluation import adaptation_curves, check_run_matches, save_curves
-    from mjx_pih.pearl.loop import metrics_table, restore_params
+    from mjx_pih.pearl.loop import metrics_table, restore_params, run_batch
 
     configs = args.configs
     pearl, env_config = configs[0]
@@ -88,6 +90,13 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
         return 2
+    for run in args.run_dir:
+        batch = run_batch(run)
+        if batch is not None and len(batch["groups"]) > 1:
+            print(f"mjx-pih-eval: error: {run} trains {len(batch['groups'])} variants or "
+                  "points side by side; compare them with benchmarks.compare_variants",
+                  file=sys.stderr)
+            return 2
     env = PegInHoleEnv(env_config)
     try:
         restored = [restore_params(run, env, cfg, best=args.best)
@@ -96,7 +105,11 @@ def main(argv=None) -> int:
         print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
         return 2
     trainer = restored[0][0]
-    params = jax.tree.map(lambda *xs: np.stack(xs), *[state.params for _, state in restored])
+    # one seed's params get a seed axis; a run of several seeds has one already
+    params = jax.tree.map(lambda *xs: np.concatenate(xs), *[
+        state.params if run_batch(run) is not None
+        else jax.tree.map(lambda x: np.asarray(x)[None], state.params)
+        for run, (_, state) in zip(args.run_dir, restored)])
     task_sets = dict(zip(TASK_SETS, (
         pearl.training_tasks(env_config),
         tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),

@@ -77,6 +77,15 @@ def test_a_run_writes_its_result_and_exports_each_seeds_best(tmp_path, capsys):
         assert sorted(a.files) == sorted(b.files)
         for name in a.files:
             np.testing.assert_array_equal(a[name], b[name])
+    # mjx-pih-eval of the batch run: its two seeds are the curves' seeds
+    from eval.cli import main as eval_main
+
+    assert eval_main(["--run-dir", str(run_dir), "--out", str(tmp_path / "ev"), "--steps", "5",
+                      "--trials", "1", "--test-tasks", "1", "--ood-tasks", "1", "--best"]) == 0
+    with open(tmp_path / "ev" / "curves.json") as f:
+        curves = json.load(f)
+    assert curves["seeds"] == 2
+    assert np.shape(curves["sets"]["test"]["single"]["per_seed"]) == (2, 5)
 
 
 def test_the_evaluation_defaults_to_the_presets_and_flags_override_it():
