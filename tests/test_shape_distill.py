@@ -401,3 +401,33 @@ def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path,
     params = [np.load(tmp_path / "exports" / n / "params.npz") for n in ("CPSH_round2", "CPSH")]
     assert any(not np.array_equal(params[0][k], params[1][k]) for k in params[0].files
                if k.startswith("encoder"))
+
+
+def test_a_stop_while_returning_to_the_start_is_a_tolerated_stop(teacher, env_config,
+                                                                 monkeypatch):
+    """A safety stop on the way back to the start (or while taring there) counts as one of
+    the tolerated stops and the collection goes on from a reset; past max_stops it ends."""
+    from mjx_pih.deploy import collect
+    from mjx_pih.deploy.robot import SafetyStop
+
+    calls = []
+
+    def refuse(safe, start):
+        calls.append(1)
+        raise SafetyStop("could not return")
+
+    monkeypatch.setattr(collect, "return_to_start", refuse)
+    robot = SimRobot(env_config, seed=3, render=False, shape="CPSH")
+    length = env_config.episode_length
+    far = np.array([[20 * MM, 20 * MM, 0.0]])  # out of the teacher's reach: episodes end
+    for collector in (                         # by time, and a return to the start follows
+            lambda **kw: collect_on_robot(teacher, robot, far, 2 * length, seed=0,
+                                          prior_episodes=2, posterior_episodes=0, **kw),
+            lambda **kw: collect_adaptive(teacher, robot, far, 2 * length,
+                                          trial_steps=2 * length, seed=0, **kw)):
+        calls.clear()
+        data = collector()
+        assert data.actual["obs"].shape[1] == 2 * length
+        assert data.safety_stops == len(calls) >= 1
+        with pytest.raises(SafetyStop, match="could not return"):
+            collector(max_stops=0)
