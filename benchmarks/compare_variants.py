@@ -237,11 +237,11 @@ def figure_baselines(setting: dict) -> dict:
 
 
 INSTANCES = (("final", "curves"), ("best", "curves_best"))
-OP_FAILS = 0.2
-"""The OOD claim's "OP fails": OP's success at the last step at most this."""
 """Which agent a claim row measures: the final params, or each seed's best instance by the
 paper's test on the training tasks (``train_variant``'s ``eval_every``), and where its curves
 are kept in a setting."""
+OP_FAILS = 0.2
+"""The OOD claim's "OP fails": OP's success at the last step at most this."""
 
 
 def claims(result: dict, level: float = 0.95) -> list[dict]:
@@ -365,6 +365,7 @@ def print_sweep(sweep: dict, steps: int) -> None:
 
 
 MERGED = ("curves", "curves_best", "best", "paper_test", "timing_s")
+"""A setting's per-variant entries, which ``--merge`` joins over files."""
 PER_VARIANT_CONFIG = ("variant", "use_context")
 """The PearlConfig fields merged parts may differ in: the variant's own."""
 
@@ -374,23 +375,30 @@ def check_mergeable(first: dict, with_curves: dict | None, part: dict) -> None:
     ``with_curves``: the first with learner curves): the same step budget and trials,
     and for curves the same seeds, task sets and learner settings (a field one side does not
     record is unknown, not a difference). Raises ValueError naming what differs."""
+    def differs(a, b):
+        return a is not None and b is not None and a != b
+
     for field in ("adapt_steps", "trials"):
-        if first.get(field) != part.get(field):
+        if differs(first.get(field), part.get(field)):
             raise ValueError(f"{field} {part.get(field)} against {first.get(field)}")
     if with_curves is None or not part.get("curves"):
         return  # a baseline-only part (SAC from scratch) has no curves to compare
-    if with_curves.get("seeds") != part.get("seeds"):
+    if differs(with_curves.get("seeds"), part.get("seeds")):
         raise ValueError(f"seeds {part.get('seeds')} against {with_curves.get('seeds')}")
-    ref = next(iter(with_curves["curves"].values()))["sets"]
-    for name, entry in next(iter(part["curves"].values()))["sets"].items():
-        if name in ref and ref[name].get("tasks_mm") != entry.get("tasks_mm"):
+    try:
+        ref = next(iter(with_curves["curves"].values()))["sets"]
+        sets = next(iter(part["curves"].values()))["sets"]
+    except (KeyError, TypeError, AttributeError):
+        raise ValueError("curves without their task sets (not a compare_variants result)") \
+            from None
+    for name, entry in sets.items():
+        if name in ref and differs(ref[name].get("tasks_mm"), entry.get("tasks_mm")):
             raise ValueError(f"other {name} tasks")
     a, b = with_curves.get("pearl_config", {}), part.get("pearl_config", {})
     differ = sorted(k for k in set(a) & set(b)
                     if k not in PER_VARIANT_CONFIG and a[k] != b[k])
     if differ:
         raise ValueError(f"other learner settings: {', '.join(differ)}")
-"""A setting's per-variant entries, which ``--merge`` joins over files."""
 
 
 def main(argv=None) -> int:
@@ -488,9 +496,9 @@ def main(argv=None) -> int:
                             args.commit)
         for field in ("platform", "host", "jax", "mujoco", "mujoco_mjx"):  # the parts' own
             header.pop(field, None)
-        merged = {**header,
-                  **{k: " + ".join(dict.fromkeys(p[k] or "unknown" for p in provenance))
-                     for k in ("device", "commit")},
+        merged = {**header,  # the commit is the merge's, which computed the claims
+                  "device": " + ".join(dict.fromkeys(p["device"] or "unknown"
+                                                     for p in provenance)),
                   "settings": settings, "merged_from": files, "parts": provenance,
                   "wall_clock_s_parts": [p.get("wall_clock_s") for p in parts],
                   "devices": sorted({p.get("device") for p in parts}),

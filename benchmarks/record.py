@@ -57,7 +57,7 @@ def derived(data: dict, path: list) -> dict:
     curve's index, a claim row's own fields, the file's step budget, its export's snapshot."""
     out = {}
     if len(path) >= 2 and path[-2] == "mean" and isinstance(path[-1], int):
-        out["steps"] = path[-1] + 1
+        out["steps"] = path[-1] + 1 if path[-1] >= 0 else len(resolve(data, path[:-1]))
     if path and path[0] == "claims":
         claim = resolve(data, path[:2])
         out.setdefault("instance", claim.get("instance", "final"))

@@ -18,16 +18,13 @@ from brax.envs.wrappers.training import (
     VmapWrapper,
 )
 
+from mjx_pih.pearl.rollout import select
+
 FIRST = "first_episode_state"
 """The info key holding each env's first (pipeline_state, obs, info)."""
 
 KEPT = ("rng", "steps", "truncation", "episode_metrics", "episode_done", FIRST)
 """Info keys that run on across episodes (the env's key, EpisodeWrapper's bookkeeping)."""
-
-
-def _where(done, first, now):
-    done = jnp.reshape(done, done.shape + (1,) * (now.ndim - done.ndim))
-    return jnp.where(done, first, now)
 
 
 class EpisodeAutoReset(Wrapper):
@@ -44,12 +41,11 @@ class EpisodeAutoReset(Wrapper):
             state.info["steps"] = jnp.where(state.done, 0, state.info["steps"])
         state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
         pipeline, obs, own = state.info[FIRST]
-        restart = lambda first, now: _where(state.done > 0, first, now)
+        ended = state.done > 0
         info = dict(state.info)
-        info.update(jax.tree.map(restart, own, {k: info[k] for k in own}))
-        return state.replace(pipeline_state=jax.tree.map(restart, pipeline,
-                                                         state.pipeline_state),
-                             obs=restart(obs, state.obs), info=info)
+        info.update(select(ended, own, {k: info[k] for k in own}))
+        return state.replace(pipeline_state=select(ended, pipeline, state.pipeline_state),
+                             obs=select(ended, obs, state.obs), info=info)
 
 
 def wrap(env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn=None):

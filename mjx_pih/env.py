@@ -210,7 +210,8 @@ class PegInHoleEnv(Env):
         # Keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) keep in info/metrics
         # carry over; the fresh episode's own entries replace the rest.
         # It keeps the episode's step count and time limit, so its episodes stay aligned
-        # with every other env's (collection and adaptation count fixed-length episodes).
+        # with every other env's (collection and adaptation count fixed-length episodes);
+        # the restart draws a new camera and F/T bias (a new start, on the old clock).
         fresh = fresh.replace(
             done=(step_count >= self.config.episode_length).astype(jnp.float32),
             info={**stepped.info, **fresh.info, "step_count": step_count},

@@ -341,8 +341,13 @@ class EnvConfig:
         """Half side of the plate: the peg is over solid plate for every offset <= max, and
         in the orientation variant for every yaw <= ``yaw_range_deg`` too (the plate turns
         with the hole: in its frame offset and peg reach ×(cos θ + sin θ))."""
-        turn = 1.0
-        if self.orientation:
-            yaw = math.radians(self.yaw_range_deg)
-            turn = math.cos(yaw) + math.sin(yaw)
-        return (self.max_offset_mm + self.peg_size_mm / 2) * turn + self.plate_margin_mm
+        return (self.max_offset_mm + self.peg_size_mm / 2) * self.plate_turn + self.plate_margin_mm
+
+    @property
+    def plate_turn(self) -> float:
+        """How much the plate's turn with the hole (up to ``yaw_range_deg``) stretches an
+        offset along the plate's own axes: cos θ + sin θ, 1 in the position variant."""
+        if not self.orientation:
+            return 1.0
+        yaw = math.radians(self.yaw_range_deg)
+        return math.cos(yaw) + math.sin(yaw)

@@ -202,9 +202,10 @@ def test_merge_refuses_parts_of_another_evaluation(tmp_path, capsys):
 
     from benchmarks import compare_variants
 
-    other_tasks = _variant(40, 60, 120)
+    ours, other_tasks = _variant(40, 60, 120), _variant(40, 60, 120)
+    ours["sets"]["test"]["tasks_mm"] = [[0.0, 2.0]]
     other_tasks["sets"]["test"]["tasks_mm"] = [[1.0, 2.0]]
-    mp = _part(tmp_path, "MP")
+    mp = _part(tmp_path, "MP", curves={"MP": ours})
     for fields, message in (({"adapt_steps": 100}, "adapt_steps 100 against 150"),
                             ({"trials": 10}, "trials 10 against 20"),
                             ({"seeds": 2}, "seeds 2 against 3"),
@@ -223,7 +224,9 @@ def test_merge_refuses_parts_of_another_evaluation(tmp_path, capsys):
     assert compare_variants.main(["--merge", mp, op, sac, "--out-dir",
                                   str(tmp_path / "m")]) == 0
     merged = json.loads((tmp_path / "m" / "compare_merged.json").read_text())
-    assert merged["commit"] == "cMP + cOP" and merged["device"] == "gpu-MP + gpu-OP"
+    assert merged["device"] == "gpu-MP + gpu-OP"
+    assert [p["commit"] for p in merged["parts"]] == ["cMP", "cOP", "cOP"]
+    assert merged["commit"] not in ("cMP", "cOP")  # the merge's own, which made the claims
     assert [p["command"] for p in merged["parts"]] == ["train MP", "train OP", "train OP"]
     assert [p["variants"] for p in merged["parts"]] == [["MP"], ["OP"], []]
     assert merged["settings"]["position"]["seeds"] == 3

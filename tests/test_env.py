@@ -283,14 +283,15 @@ def test_brax_wrap_restarts_the_whole_episode():
         wrapped = wrapper(env, episode_length=10, action_repeat=1)
         step = jax.jit(wrapped.step)
         state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
-        first_camera = np.asarray(jax.tree.leaves(state.info["camera"])[0])
+        first_features = jax.tree.map(np.asarray, state.info["features"])
         dones[name] = []
         for _ in range(6):
             state = step(state, zeros)
             dones[name].append(float(state.done[0]))
-        if name == "ours":
+        if name == "ours":  # restarted: the first state's step count and image features
             assert np.asarray(state.info["step_count"]).tolist() == [0, 0]
-            np.testing.assert_array_equal(
-                jax.tree.leaves(state.info["camera"])[0], first_camera)
+            for a, b in zip(jax.tree.leaves(state.info["features"]),
+                            jax.tree.leaves(first_features), strict=True):
+                np.testing.assert_array_equal(a, b)
     assert dones["ours"] == [0, 0, 1, 0, 0, 1]
     assert dones["brax"][3:] == [1, 1, 1]  # the defect the wrapper mends

@@ -99,3 +99,11 @@ def test_the_evaluation_defaults_to_the_presets_and_flags_override_it():
     assert parse_args(["--preset", "smoke", *record])[0].spec == EvalSpec()
     spec = parse_args(["--eval-every", "3", "--select-by", "single", "--adapt-steps", "50"])[0].spec
     assert (spec.eval_every, spec.select_by, spec.adapt_steps) == (3, "single", 50)
+
+
+def test_an_export_of_a_context_free_agent_is_refused_before_training(tmp_path, capsys):
+    from train.cli import parse_args
+
+    with pytest.raises(SystemExit):
+        parse_args(["--set", "use_context=false", "--export", str(tmp_path / "e")])
+    assert "use_context=false" in capsys.readouterr().err

@@ -141,6 +141,9 @@ def parse_args(argv=None):
             export_format.check_destination(args.export, overwrite=False)
         except export_format.ExportError as err:
             parser.error(f"--export: {err}")
+        if not config.use_context:  # the export would refuse it after the training
+            parser.error("--export: an agent trained without context (use_context=false) "
+                         "has no encoder to deploy")
     if args.out is not None:  # its folder made now, so the write is tried, not inferred
         try:
             os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

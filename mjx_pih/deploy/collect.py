@@ -49,7 +49,9 @@ MOTIONS = ("privileged", "camera")  # where the actual context's m comes from
 class RobotCollection(NamedTuple):
     actual: dict[str, np.ndarray]  # ACTUAL_FIELDS, leaves (tasks, n, ...)
     alternative: dict[str, np.ndarray]  # ALTERNATIVE_FIELDS, leaves (tasks, n, ...)
-    prior_success: float | None  # fraction of runs that inserted in the prior phase
+    # runs that inserted in the prior phase (collect_adaptive: of the trials that ran to
+    # their end; None where none did)
+    prior_success: float | None
     posterior_success: float  # the same in the posterior phase (0 without one)
     safety_stops: int  # moves the safety layer halted (not stored; the episode restarted)
     known: np.ndarray  # (tasks, n) bool: the move's m is known (camera m: both detections)
@@ -385,7 +387,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                     break
                 if step + 1 == trial_steps:
                     complete += 1  # ran its whole budget without inserting
-                elif in_episode >= setup.episode_length:
+                elif in_episode >= setup.episode_length and len(rows) < per_task:
                     try:
                         return_to_start(safe, setup.start)
                         if ft_tare:

@@ -178,8 +178,8 @@ def env_config_from(fields, name: str = "env_config") -> EnvConfig:
         _number(getattr(env, key), f"{name}.{key}", 1, 1000, integer=True)
     for key in ("image_width", "image_height"):
         _number(getattr(env.camera, key), f"{name}.camera.{key}", 1, 8192, integer=True)
-    _number(env.plate_half_extent_mm, f"{name} plate half extent (max_offset_mm + "
-            "peg_size_mm / 2 + plate_margin_mm)", 0, MAX_REACH_MM, low_open=True)
+    _number(env.plate_half_extent_mm, f"{name} plate half extent ((max_offset_mm + "
+            "peg_size_mm / 2) · plate_turn + plate_margin_mm)", 0, MAX_REACH_MM, low_open=True)
     return env
 
 
@@ -314,8 +314,8 @@ def validate(manifest) -> dict[str, tuple[int, ...]]:
     for key in REQUIRED:
         if key not in manifest:
             raise ExportError(f"manifest lacks the field {key!r}")
-    if manifest["format_version"] != FORMAT_VERSION or isinstance(
-            manifest["format_version"], bool):
+    if type(manifest["format_version"]) is not int or \
+            manifest["format_version"] != FORMAT_VERSION:
         raise ExportError(f"manifest field format_version is "
                           f"{_show(manifest['format_version'])}, not {FORMAT_VERSION}: read an "
                           "export with read_manifest, which upgrades older ones it may read")

@@ -467,7 +467,8 @@ def check_fits(config: EnvConfig, shape: Shape) -> None:
       ValueError: the plate is too small for the shape.
     """
     config = scene_config(config, shape)
-    reach = config.max_offset_mm + shape.outer_radius_mm(config)
+    # a round peg: its offset, not its footprint, stretches in the turned plate's frame
+    reach = config.max_offset_mm * config.plate_turn + shape.outer_radius_mm(config)
     if isinstance(shape, GPGH):  # the hole's pieces fill a square the walls must surround
         reach = max(reach, shape.tip_radius_mm + shape.clearance + GEAR_RING_MM)
     if reach > config.plate_half_extent_mm:
