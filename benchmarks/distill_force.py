@@ -67,7 +67,9 @@ from mjx_pih.pearl.distill import (
     DistillConfig,
     collect,
     init_student,
+    known_buffer,
     make_train_student,
+    skips_missed_m,
     trainer_features,
     with_force_encoder,
 )
@@ -148,13 +150,17 @@ def run(args) -> dict:
         collect_fn = jax.jit(lambda p, t, k, config=config: collect(trainer, p, t, k, config))
         data = collect_fn(params, jnp.asarray(distill_tasks, jnp.float32), k_collect)
         student = init_student(k_init, encoder, env.observation_size, env.action_size)
+        known = (pad(known_buffer(data.known, data.actual), capacity)
+                 if skips_missed_m(trainer, config) else None)  # camera m's missed moves
         student, metrics = train(k_train, params["encoder"], student,
-                                 pad(data.actual, capacity), pad(data.alternative, capacity))
+                                 pad(data.actual, capacity), pad(data.alternative, capacity),
+                                 known)
         agent = with_force_encoder(params, student)
         row = {"samples": config.samples,
                "envs_per_task": config.envs_per_task(env_config.episode_length),
                "collection_prior_success": float(data.prior_success),
                "collection_posterior_success": float(data.posterior_success),
+               "known_m_fraction": float(jnp.mean(data.known)),  # 1 with privileged m
                "final_loss": float(jnp.mean(metrics["loss"][-50:])),
                "final_mean_error": float(jnp.mean(metrics["mean_error"][-50:])),
                "final_teacher_std": float(jnp.mean(metrics["teacher_std"][-50:])),

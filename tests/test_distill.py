@@ -388,3 +388,43 @@ def test_the_two_contexts_are_drawn_independently(monkeypatch):
           known_buffer(np.ones((2, 16), bool), clean))
     assert len(drawn) == 3  # traced once: actual, alternative, known
     assert drawn[0] is not drawn[1] and drawn[2] is drawn[0]
+
+
+@pytest.mark.slow
+def test_camera_m_collection_marks_missed_moves_for_a_privileged_teacher(monkeypatch):
+    """With camera m as the actual context, a step whose features were missed in either
+    image carries only its z term (|m| = |Δz|) and is marked unknown; a teacher trained on
+    privileged m leaves those steps out of its posteriors (the mask reaches the training),
+    one trained on camera m takes them as it was trained."""
+    from mjx_pih.env_config import CameraConfig
+    from mjx_pih.pearl import distill as distill_module
+
+    env = PegInHoleEnv(EnvConfig(episode_length=4, camera=CameraConfig(dropout_prob=0.4)))
+    train_tasks = np.array([[0.002, -0.001, 0.0], [-0.003, 0.002, 0.0]], np.float32)
+    seen = {}
+    train = distill_module.train_from_buffers
+
+    def spy(*args, **kwargs):
+        seen["known"] = args[6] if len(args) > 6 else kwargs.get("known")
+        return train(*args, **kwargs)
+
+    monkeypatch.setattr(distill_module, "train_from_buffers", spy)
+    config = DistillConfig(samples=2 * 4 * 2 * 4, num_tasks=2, meta_batch=2, context_batch=8,
+                           steps=5, learning_rate=1e-3, motion_source="camera")
+    for source, masked in (("privileged", True), ("camera", False)):
+        pearl = PearlConfig(num_train_tasks=2, meta_batch=2, hidden=(16, 16), envs_per_task=1,
+                            motion_source=source)
+        trainer = make_trainer(env, pearl, train_tasks)
+        params = trainer.init(jax.random.PRNGKey(0)).params
+        _, data, _ = distill_module.distill(trainer, params, train_tasks,
+                                            jax.random.PRNGKey(1), config)
+        known = np.asarray(data.known)
+        assert known.dtype == bool and known.shape == (2, config.samples // 2)
+        assert 0 < known.mean() < 1
+        act = data.actual.data
+        dz = np.abs(np.asarray(act.next_obs[..., 2] - act.obs[..., 2]))
+        np.testing.assert_allclose(np.abs(np.asarray(act.motion))[~known], dz[~known],
+                                   rtol=1e-5, atol=1e-9)
+        assert (seen["known"] is not None) == masked
+        if masked:
+            np.testing.assert_array_equal(np.asarray(seen["known"].data), known)

@@ -131,6 +131,7 @@ class Collected(NamedTuple):
     alternative: buffers.TaskBuffers  # ForceContext leaves (tasks, n, ...)
     prior_success: jax.Array  # () fraction of envs that succeeded in the prior phase
     posterior_success: jax.Array  # () the same in the posterior phase (0 without one)
+    known: jax.Array  # (tasks, n) bool: the step's m is known (camera m: both detections)
 
 
 def gaussian_kl(p: Gaussian, q: Gaussian) -> jax.Array:
@@ -268,7 +269,10 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
                                                           state.obs * obs_scale, z)
             action, _ = sample_action(k_a, mean, log_std)
             nxt = jax.vmap(env.step)(state, action)
-            out = (transition(state, action, nxt, motion_key), force_context(state, action, nxt))
+            known = (state.info["features"].valid & nxt.info["features"].valid
+                     if config.motion_source == "camera" else jnp.ones(n, bool))
+            out = (transition(state, action, nxt, motion_key), force_context(state, action, nxt),
+                   known)
             return auto_reset(first, nxt), (out, nxt.info["success"])
 
         _, (out, success) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
@@ -281,20 +285,32 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
 
     k_z, k_prior, k_ctx, k_post_z, k_post = jax.random.split(key, 5)
     z = sample(k_z, prior(trainer.config.latent_size, (n,)))
-    (actual, alternative), prior_success = rollout(k_prior, z, config.prior_episodes * length)
+    (actual, alternative, known), prior_success = rollout(k_prior, z,
+                                                          config.prior_episodes * length)
     posterior_success = jnp.zeros(())
     if config.posterior_episodes:
-        # Each env's z: the teacher's posterior from its own draw of the task's prior phase.
+        # Each env's z: the teacher's posterior from its own draw of the task's prior phase
+        # (a teacher that never saw camera m's missed moves leaves them out, as deployment).
         ids = jnp.repeat(jnp.arange(config.num_tasks), per_task)
         context = buffers.sample(buffers.filled(actual), k_ctx, ids, config.context_batch)
+        mask = (buffers.sample(buffers.filled(known), k_ctx, ids, config.context_batch)
+                if skips_missed_m(trainer, config) else None)
         post = product_of_gaussians(*trainer.networks.encoder.apply(
-            params["encoder"], teacher_features(context)))
-        (post_actual, post_alt), posterior_success = rollout(
+            params["encoder"], teacher_features(context)), mask)
+        (post_actual, post_alt, post_known), posterior_success = rollout(
             k_post, sample(k_post_z, post), config.posterior_episodes * length)
-        actual, alternative = (jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1), x, y)
-                               for x, y in ((actual, post_actual), (alternative, post_alt)))
+        actual, alternative, known = (
+            jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1), x, y)
+            for x, y in ((actual, post_actual), (alternative, post_alt), (known, post_known)))
     return Collected(buffers.filled(actual), buffers.filled(alternative), prior_success,
-                     posterior_success)
+                     posterior_success, known)
+
+
+def skips_missed_m(trainer, config: DistillConfig) -> bool:
+    """Whether the teacher's posteriors leave camera m's missed moves out: camera m for the
+    actual context, and a teacher trained on privileged m, which never saw their zeros
+    (``deploy.session.missed_m_for``); a camera-m teacher takes them as it was trained."""
+    return config.motion_source == "camera" and trainer.config.motion_source != "camera"
 
 
 def with_force_encoder(params: dict[str, Any], student_params) -> dict[str, Any]:
@@ -374,6 +390,8 @@ def distill(trainer, params, tasks: jax.Array, key: jax.Array, config: DistillCo
       training metrics)."""
     k_collect, k_train = jax.random.split(key)
     data = jax.jit(lambda p, t, k: collect(trainer, p, t, k, config))(params, tasks, k_collect)
+    known = (known_buffer(data.known, data.actual) if skips_missed_m(trainer, config)
+             else None)
     agent, metrics = train_from_buffers(trainer, params, data.actual, data.alternative, k_train,
-                                        config)
+                                        config, known)
     return agent, data, metrics
