@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from benchmarks.compare_variants import claims
 
@@ -259,3 +260,36 @@ def test_sac_claim_without_a_task_reaching_90_needs_5x_the_budget():
         row = {r["claim"]: r for r in claims(result)}[
             "SAC from scratch needs >= 5x MP's steps (to 90%)"]
         assert row["reached"] is reached and "steps" not in row
+
+
+TINY_SWEEP = ["--setting", "position", "--preset", "smoke", "--seeds", "1", "--variants", "MP",
+              "--iterations", "2", "--eval-every", "1", "--adapt-steps", "5", "--trials", "1",
+              "--test-tasks", "1", "--ood-tasks", "1", "--sac-tasks", "0",
+              "--spiral-pitch", "0", "--paper-trials", "1", "--paper-trajectories", "1",
+              "--set", "num_train_tasks=2", "envs_per_task=1", "grad_steps=1", "meta_batch=2",
+              "batch_size=16", "context_batch=8", "hidden=16,16", "replay_capacity=500",
+              "--sweep", "kl_weight=0.001,0.1"]
+
+
+@pytest.mark.slow  # compiles the MJX trainer (minutes on 2 cores)
+def test_a_sweep_keeps_its_paper_tests_when_its_evaluation_is_cut(tmp_path, monkeypatch):
+    """compare_variants --sweep: both points trained in one run; the result file holds each
+    point's paper tests during training before the long evaluation starts, so a run cut off
+    there (here the evaluation fails) keeps them, marked incomplete."""
+    from benchmarks import compare_variants
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt("cut off")
+
+    monkeypatch.setattr(compare_variants, "grouped_adaptation_curves", cut)
+    with pytest.raises(KeyboardInterrupt):
+        compare_variants.main([*TINY_SWEEP, "--out-dir", str(tmp_path)])
+    result = json.loads((tmp_path / "compare_position.json").read_text())
+    assert result["complete"] is False
+    sweep = result["settings"]["position"]["sweep"]
+    assert [p["name"].split(",")[0] for p in sweep["points"]] == ["kl_weight=0.001",
+                                                                  "kl_weight=0.1"]
+    for point in sweep["points"]:
+        assert point["paper_test"]["iterations"] == [1, 2]
+        assert len(point["paper_test"]["success_per_seed"][0]) == 1  # one seed
+    assert sweep["timing_s"]["train"] > 0
