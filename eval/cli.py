@@ -90,8 +90,8 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"mjx-pih-eval: error: {err}", file=sys.stderr)
         return 2
-    for run in args.run_dir:
-        batch = run_batch(run)
+    batches = [run_batch(run) for run in args.run_dir]
+    for run, batch in zip(args.run_dir, batches):
         if batch is not None and len(batch["groups"]) > 1:
             print(f"mjx-pih-eval: error: {run} trains {len(batch['groups'])} variants or "
                   "points side by side; compare them with benchmarks.compare_variants",
@@ -107,9 +107,9 @@ def main(argv=None) -> int:
     trainer = restored[0][0]
     # one seed's params get a seed axis; a run of several seeds has one already
     params = jax.tree.map(lambda *xs: np.concatenate(xs), *[
-        state.params if run_batch(run) is not None
+        state.params if batch is not None
         else jax.tree.map(lambda x: np.asarray(x)[None], state.params)
-        for run, (_, state) in zip(args.run_dir, restored)])
+        for batch, (_, state) in zip(batches, restored)])
     task_sets = dict(zip(TASK_SETS, (
         pearl.training_tasks(env_config),
         tasks_lib.test_tasks(env_config, args.test_tasks, pearl.seed),

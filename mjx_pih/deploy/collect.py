@@ -102,6 +102,18 @@ class _Motion:
         return m, bool(known)
 
 
+class _Stops:
+    """Safety stops tolerated up to ``limit``: the one past it is raised."""
+
+    def __init__(self, limit: int):
+        self.count, self.limit = 0, limit
+
+    def tolerate(self, err: SafetyStop) -> None:
+        self.count += 1
+        if self.count > self.limit:
+            raise err
+
+
 def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int, setup,
            rng: np.random.Generator, max_stops: int, tare: int, sense: _Motion
            ) -> tuple[list, bool, int]:
@@ -112,20 +124,17 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
       (rows of (o, a, r, m, o′, done, f, known), whether any episode inserted, safety
       stops)."""
     robot = safe.robot
-    rows, inserted, stops, in_episode = [], False, 0, 0
+    rows, inserted, stops, in_episode = [], False, _Stops(max_stops), 0
 
     def restart():  # a new episode at the start pose; the F/T tared there if asked
-        nonlocal stops
         while True:
             robot.reset(task)
             try:
                 if tare:
                     safe.tare(tare)
                 break
-            except SafetyStop:  # a force while taring: a tolerated stop, reset again
-                stops += 1
-                if stops > max_stops:
-                    raise
+            except SafetyStop as err:  # a force while taring: a tolerated stop, reset again
+                stops.tolerate(err)
         sense.start(safe.pose())
 
     restart()
@@ -136,10 +145,8 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
         try:
             safe.command(action)
             nxt = safe.pose()
-        except SafetyStop:
-            stops += 1
-            if stops > max_stops:
-                raise
+        except SafetyStop as err:
+            stops.tolerate(err)
             restart()  # the halted move is not stored; a new episode starts
             in_episode = 0
             continue
@@ -158,13 +165,11 @@ def _phase(policy: PearlPolicy, safe: SafeRobot, task, z: np.ndarray, moves: int
                 if tare:
                     safe.tare(tare)
                 sense.start(safe.pose())
-            except SafetyStop:  # could not return or tare: a tolerated stop, a reset
-                stops += 1
-                if stops > max_stops:
-                    raise
+            except SafetyStop as err:  # could not return or tare: a tolerated stop, a reset
+                stops.tolerate(err)
                 restart()
             in_episode = 0
-    return rows, inserted, stops
+    return rows, inserted, stops.count
 
 
 def _stack(rows: list) -> tuple[dict, dict, np.ndarray]:
@@ -340,14 +345,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
     actual, alternative, known = [], [], []
     complete = hits = stops = 0
     for task in tasks:
-        rows, task_stops = [], 0
-
-        def stopped(err: SafetyStop):  # a tolerated stop ends the trial; past max_stops,
-            nonlocal task_stops            # the collection
-            task_stops += 1
-            if task_stops > max_stops:
-                raise err
-
+        rows, task_stops = [], _Stops(max_stops)  # a tolerated stop ends the trial
         while len(rows) < per_task:
             adapter = Adapter(actor, "single", seed=int(rng.integers(2**31)))
             robot.reset(task)
@@ -355,7 +353,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                 if ft_tare:
                     safe.tare(ft_tare)
             except SafetyStop as err:
-                stopped(err)
+                task_stops.tolerate(err)
                 continue
             sense.start(safe.pose())
             in_episode = 0
@@ -367,7 +365,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                 try:
                     safe.command(action)
                 except SafetyStop as err:
-                    stopped(err)
+                    task_stops.tolerate(err)
                     break  # the halted move is not stored; a new trial starts
                 nxt = safe.pose()
                 m, m_known = sense.after_move(pose, nxt, safe)
@@ -393,11 +391,11 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                         if ft_tare:
                             safe.tare(ft_tare)
                     except SafetyStop as err:
-                        stopped(err)
+                        task_stops.tolerate(err)
                         break
                     sense.start(safe.pose())
                     in_episode = 0
-        stops += task_stops
+        stops += task_stops.count
         a, f, k = _stack(rows)
         actual.append(a)
         alternative.append(f)
