@@ -111,10 +111,13 @@ def image_sign_agreement(n: int = 1000, seed: int = 0,
         hole = np.array([*rng.uniform(-4, 4, 2) * MM, 0.0])
         robot.reset(hole)  # a new camera each draw
         tip = hole + np.array([*rng.uniform(-6, 6, 2) * MM, rng.uniform(0, 10) * MM])
-        # A peg below the surface would be inside the plate: lift it just above instead.
-        if np.all(np.abs(tip[:2] - hole[:2]) > HOLE_HALF - PEG_HALF) and tip[2] < 0.1 * MM:
-            tip[2] = 0.1 * MM
         move = np.array([*rng.uniform(-2, 2, 2) * MM, 0.0])
+        # A peg off the hole on any axis, at either pose, rests on the plate, never less than
+        # 0.1 mm above it here (the rendered peg would otherwise cut into the surface).
+        off_hole = any(np.any(np.abs(p[:2] - hole[:2]) > HOLE_HALF - PEG_HALF)
+                       for p in (tip, tip + move))
+        if off_hole and tip[2] < 0.1 * MM:
+            tip[2] = 0.1 * MM
         terms = camera_motion_terms(frame(tip, hole), frame(tip + move, hole), tip, tip + move,
                                     -10 * MM)
         priv.append(np.asarray(motion_to_hole_axes(tip, tip + move, hole))[:2])

@@ -141,13 +141,13 @@ def main(argv=None) -> None:
         agent = measure(export, agent_loaded, args.train_tasks, args.test_tasks, args.trials,
                         args.trajectories, args.modes, k)
         result["agents"].append(agent)
+        shown = sorted({k for k in (1, 2, 5, args.trajectories) if k <= args.trajectories})
         for mode, sets in agent["modes"].items():
             line = "; ".join(
                 f"{name} " + " / ".join(f"{100 * sets[name]['within_trajectories'][k - 1]:.0f}"
-                                        for k in (1, 2, 5, args.trajectories)
-                                        if k <= args.trajectories)
+                                        for k in shown)
                 for name in ("train", "test"))
-            print(f"{export} {mode}: success within 1 / 2 / 5 / {args.trajectories} "
+            print(f"{export} {mode}: success within {' / '.join(map(str, shown))} "
                   f"trajectories (%): {line} ({sets['rollout_s_with_compile']:.0f} s)",
                   flush=True)
         write_result(args.out, result)  # after each agent: a crash keeps the finished ones

@@ -84,7 +84,9 @@ class OODConfig:
     grad_steps: int = 30
     """Adam steps on L_OOD per round."""
     step_budget: int = 7_000
-    """Cumulative adaptation steps per trial, exploration included (the paper's horizon)."""
+    """Most cumulative adaptation steps per trial, exploration included (the paper's horizon).
+    The loop runs the exploration and the whole rounds of N that fit (``total_steps``): 6 950
+    of 7 000 with 50-step episodes."""
 
     def __post_init__(self):
         for name in ("alpha_1", "alpha_2", "alpha_3", "learning_rate"):

@@ -115,6 +115,25 @@ def test_bad_ood_settings_refused_before_any_move(exported, monkeypatch, capsys,
     assert NoRobot.made == 0
 
 
+@pytest.mark.parametrize("variant", ["OP", "MR"])
+def test_an_export_without_m_is_refused_by_the_adapter_and_before_any_move(
+        variant, tmp_path, monkeypatch, capsys):
+    pearl = PearlConfig(hidden=(8,), variant=variant)
+    nets = make_networks(pearl.latent_size, ENV.action_size, pearl.hidden)
+    params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
+                       context_size(ENV.obs_size, ENV.action_size))
+    out = str(tmp_path / variant)
+    export_params(params, pearl, ENV, out)
+    with pytest.raises(ValueError, match="needs an MP export"):
+        OODAdapter(PearlPolicy.load(out), OODConfig(), explore_steps=3)
+    from mjx_pih.deploy import sim_robot
+
+    monkeypatch.setattr(sim_robot, "SimRobot", NoRobot)
+    assert cli.main([out, "--ood", "--quiet"]) == 2
+    assert f"got variant {variant}" in capsys.readouterr().err
+    assert NoRobot.made == 0
+
+
 class RecordingRobot:
     """Passes through to a robot and records every pose it reaches."""
 

@@ -11,7 +11,7 @@ import pytest
 from mjx_pih.deploy import ood as np_ood
 from mjx_pih.ood_config import OODConfig
 from mjx_pih.pearl import ood
-from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.adaptation import NEVER, adapt
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.networks import ContextEncoder
 from mjx_pih.pearl.posterior import product_of_gaussians
@@ -130,6 +130,44 @@ def test_normalised_weights_still_pull_a_posterior_far_from_its_samples():
     assert mean_grad("normalised") < 0.0  # descent raises μ, towards the sample of higher m
 
 
+def test_a_huge_density_leaves_the_other_forms_gradients_finite():
+    # 100 factors N(0.3, 1e-7) in each of 10 latent dims: log-density ~94 at the mean,
+    # whose exp overflows float32; the "log" and "normalised" forms must not see it.
+    latent = 10
+    encoder = ContextEncoder(latent_size=latent, hidden=())
+    params = {"params": {"MLP_0": {"Dense_0": {
+        "kernel": jnp.zeros((2, 2 * latent)),
+        "bias": jnp.concatenate([jnp.full(latent, 0.3), jnp.full(latent, -30.0)])}}}}
+    context, z = jnp.zeros((100, 2)), jnp.full((2, latent), 0.3) + jnp.array([[0.0], [1e-6]])
+    m = jnp.array([1.0, -1.0])
+    for form in ("log", "normalised"):
+        config = OODConfig(alpha_2=1e-9, prob_form=form)
+        grads = jax.grad(lambda p, c=config: ood.ood_loss(p, encoder.apply, context, z, m,
+                                                          jnp.zeros(latent), c)[0])(params)
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grads)), form
+
+
+def test_masks_of_another_length_are_refused_on_both_sides():
+    encoder, params = _linear_encoder(0.3, 0.5)
+    context, mask = jnp.zeros((3, 2)), jnp.ones(3)  # 3 context rows, 2 samples
+    z, m = jnp.array([[0.3], [0.8]]), jnp.array([1.0, -2.0])
+    config = OODConfig()
+    with pytest.raises(ValueError, match="sample_mask"):
+        ood.ood_loss(params, encoder.apply, context, z, m, jnp.zeros(1), config, mask=mask)
+    with pytest.raises(ValueError, match="sample_mask"):
+        np_ood.ood_loss_and_grad(_layers(params), context, z, m, np.zeros(1), config, mask)
+    # with its own sample mask the same call runs
+    ood.ood_loss(params, encoder.apply, context, z, m, jnp.zeros(1), config, mask=mask,
+                 sample_mask=jnp.ones(2))
+    opt = ood.optimizer(config).init(params)
+    with pytest.raises(ValueError, match="next_mask"):
+        ood.round_update(encoder.apply, config, params, opt, context[:2], z, m, jnp.zeros(1),
+                         mask[:2], next_context=context)
+    with pytest.raises(ValueError, match="next_mask"):
+        np_ood.round_update(_layers(params), np_ood.Adam(_layers(params), 1e-3), context[:2],
+                            z, m, np.zeros(1), config, mask[:2], next_context=context)
+
+
 def _mlp_encoder(key, feat=5, latent=2, hidden=(8, 8)):
     encoder = ContextEncoder(latent, hidden)
     return encoder, encoder.init(key, jnp.zeros((1, feat)))
@@ -189,13 +227,15 @@ def test_loop_traced_once_for_any_task_set(small_loop):
     assert len(traces) - before == 1
     total = ood.total_steps(config, 5)
     assert result.first_success.shape == (6,)
-    assert np.all(np.asarray(result.first_success) == total + 1)  # never solved
+    assert np.all(np.asarray(result.first_success) == NEVER)  # never solved
     assert result.mean_path.shape == (6, config.rounds(5) + 1, 2)
     assert result.loss_terms.shape == (6, config.rounds(5), 2, 3)  # first / last step
     # Unsolved trials keep updating their posterior every round.
     steps = np.abs(np.diff(np.asarray(result.mean_path), axis=1)).sum(-1)
     assert np.all(steps > 0)
     assert np.all(np.asarray(ood.success_curve(result, total)) == 0.0)
+    # a curve asked for more steps than were run still counts no failed trial
+    assert np.all(np.asarray(ood.success_curve(result, total + 100)) == 0.0)
 
 
 def test_trials_stop_at_success_and_count_once(small_loop):

@@ -14,6 +14,7 @@ from benchmarks.ood_ascent import (
 )
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.ood_config import OODConfig
+from mjx_pih.pearl.adaptation import NEVER
 
 EXPORT = "benchmarks/results/record/exports/mp_paper_h100/seed0"
 
@@ -32,7 +33,7 @@ def test_curves_split_trials_by_set():
     sets = {"a": np.zeros((1, 3)), "b": np.zeros((2, 3))}
     trials, total = 2, 2 * CURVE_EVERY
     # set a: both trials solved at step 1; set b: one of four at the last step
-    first = np.array([1, 1, total, total + 1, total + 1, total + 1])
+    first = np.array([1, 1, total, NEVER, NEVER, NEVER])
     out = curves(first, sets, trials, total)
     assert out["a"]["success"] == 1.0 and out["a"]["steps_to_100"] == 1
     assert out["b"]["success"] == 0.25 and out["b"]["steps_to_100"] is None

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from mjx_pih.pearl.adaptation import adapt, success_curve
+from mjx_pih.pearl.adaptation import NEVER, adapt, success_curve
 from mjx_pih.pearl.config import PearlConfig, preset
 from mjx_pih.pearl.loop import LoopOptions, TrainingDiverged, metrics_table, train
 from mjx_pih.pearl.train import make_trainer
@@ -290,8 +290,8 @@ def _trained_params(env):
 
 @pytest.mark.parametrize("success_radius, mode, updates, first", [
     (5.0, "trajectory", 30, 1),  # every step succeeds: each ends a trajectory
-    (1e-9, "trajectory", 1, 31),  # never succeeds (31 = none): one trajectory end in 30
-    (1e-9, "single", 30, 31),  # posterior after every step
+    (1e-9, "trajectory", 1, NEVER),  # never succeeds: one trajectory end in 30
+    (1e-9, "single", 30, NEVER),  # posterior after every step
 ])
 def test_adaptation_updates_at_stated_moments(success_radius, mode, updates, first):
     env = PointGoalEnv(PointConfig(success_radius=success_radius))
@@ -300,8 +300,8 @@ def test_adaptation_updates_at_stated_moments(success_radius, mode, updates, fir
                    trials_per_task=2)
     np.testing.assert_array_equal(np.asarray(result.posterior_updates), updates)
     np.testing.assert_array_equal(np.asarray(result.first_success), first)
-    curve = success_curve(result, 30)
-    assert curve.shape == (30,) and float(curve[-1]) == (1.0 if first <= 30 else 0.0)
+    curve = success_curve(result, 60)  # past the run's 30 steps: a failure still never counts
+    assert curve.shape == (60,) and float(curve[-1]) == (1.0 if first <= 30 else 0.0)
 
 
 def test_mean_actions_flag_may_be_traced():

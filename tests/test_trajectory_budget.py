@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from benchmarks.trajectory_budget import main, within_trajectories
+from mjx_pih.pearl.adaptation import NEVER
 
 
 def test_within_trajectories_by_hand():
-    # 50-step episodes; steps + 1 = 151 is "never" for 3 trajectories
-    first = np.array([1, 50, 51, 100, 101, 151])
+    # 50-step episodes; NEVER: no success
+    first = np.array([1, 50, 51, 100, 101, NEVER])
     assert within_trajectories(first, 50, 3) == [2 / 6, 4 / 6, 5 / 6]
 
 

@@ -42,7 +42,8 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
         m: (N,) on the context's scale.
       anchor_mean: (latent,) μᵢ, held fixed.
       mask: optional (L,) weights in {0, 1} of the context.
-      sample_mask: optional (N,) weights of the samples; defaults to ``mask``.
+      sample_mask: optional (N,) weights of the samples; defaults to ``mask`` when the
+        context is the round's (L = N; another length is refused).
       alpha_2: the width term's weight, instead of ``config.alpha_2`` (a round's
         ``OODConfig.alpha_2_at``).
     Returns:
@@ -51,6 +52,9 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
     x = np.asarray(context, np.float64)
     z, m = np.asarray(z, np.float64), np.asarray(m, np.float64)
     w = np.ones(len(x)) if mask is None else np.asarray(mask, np.float64)
+    if sample_mask is None and mask is not None and len(mask) != len(m):
+        raise ValueError(f"the context mask has {len(mask)} rows but there are {len(m)} "
+                         "samples: pass sample_mask")
     sample_mask = mask if sample_mask is None else sample_mask
     ws = np.ones(len(m)) if sample_mask is None else np.asarray(sample_mask, np.float64)
     if config.baseline:  # m is data: the baseline shifts it and changes no derivative
@@ -139,7 +143,10 @@ def round_update(layers, adam: Adam, context, z, m, anchor_mean, config: OODConf
                  mask=None, sample_mask=None, next_context=None, next_mask=None,
                  round_index: int = 0):
     """``config.grad_steps`` Adam steps on L_OOD with round ``round_index``'s α₂; returns
-    (layers, posterior over ``next_context`` (default: ``context``), last loss)."""
+    (layers, posterior over ``next_context`` (default: ``context``; a ``next_context`` needs
+    its ``next_mask``), last loss)."""
+    if next_context is not None and next_mask is None and mask is not None:
+        raise ValueError("round_update: the context is masked: pass next_context's next_mask")
     loss = np.nan
     alpha_2 = config.alpha_2_at(round_index)
     for _ in range(config.grad_steps):
@@ -179,6 +186,9 @@ class OODAdapter:
         if policy.sensor == "force":  # L_OOD is built on m
             raise ValueError("the OOD latent ascent needs m in the context; a force export's "
                              "context is the F/T reading f")
+        if policy.variant != "MP":  # OP's signal is the sparse reward, MR's the reward
+            raise ValueError(f"the OOD latent ascent needs an MP export (m in the context), "
+                             f"got {policy.variant}")
         self.policy, self.config, self.explore_steps = policy, config, int(explore_steps)
         self.sample_actions = sample_actions
         self.rng = np.random.default_rng(seed)

@@ -38,10 +38,13 @@ from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transiti
 from mjx_pih.tasks import check_batch
 
 MODES = ("single", "trajectory")
+# first_success of a trial that never succeeded: past any step count, so a success curve
+# asked for more steps than were run cannot count it
+NEVER = 2**31 - 1
 
 
 class AdaptationResult(NamedTuple):
-    first_success: jax.Array  # (trials,) cumulative step of the first success; steps + 1 if none
+    first_success: jax.Array  # (trials,) cumulative step of the first success; NEVER if none
     posterior_updates: jax.Array  # (trials,) how often the posterior was recomputed
     returns: jax.Array  # (trials,) sum of rewards r over all (counted) steps
     posterior_std: jax.Array  # (trials, latent) σ of the last posterior (1: the prior)
@@ -113,7 +116,7 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         post = product_of_gaussians(f_mean, f_var, mask)
         z = jnp.where(update[:, None], sample(k_z, post), z)
         post_var = jnp.where(update[:, None], post.variance, post_var)
-        solved = (nxt.info["success"] > 0) & (first_success > steps) & active
+        solved = (nxt.info["success"] > 0) & (first_success == NEVER) & active
         first_success = jnp.where(solved, t + 1, first_success)
         ended = ended + ((nxt.done > 0) & active).astype(jnp.int32)
         carry = (auto_reset(first, nxt), (f_mean, f_var), mask, z, first_success,
@@ -121,7 +124,7 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
                  post_var, ended)
         return carry, None
 
-    init = (first, factors, jnp.zeros((n, steps)), z, jnp.full((n,), steps + 1, jnp.int32),
+    init = (first, factors, jnp.zeros((n, steps)), z, jnp.full((n,), NEVER, jnp.int32),
             zeros, jnp.zeros((n,)), jnp.ones((n, latent)), zeros)
     (_, _, _, _, first_success, updates, returns, post_var, ended), _ = jax.lax.scan(
         body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))

@@ -7,7 +7,8 @@ steps on the trial's own copy of the context encoder that minimise
 L_OOD = −α₁ Σₙ prob(zₙ)·mₙ + α₂ Σ_d 1/σ_d² + α₃ Σ_d (μ_d − sg(μᵢ,d))²,
 
 μ, σ² the posterior of the copy over the round's N transitions, μᵢ the mean the round's zₙ
-were drawn from. The updated copy's posterior over those N transitions is the next round's.
+were drawn from. The updated copy's posterior over those N transitions (over the exploration
+episode with ``posterior_context="explored"``) is the next round's.
 Measured deviations, named in OODConfig (docs/decisions.md): ``posterior_context`` infers
 L_OOD's posterior from the context the zₙ's posterior came from (at a round's first step
 prob(zₙ) is then their sampling density) or always from the exploration episode, and
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import optax
 
 from mjx_pih.ood_config import POSTERIOR_CONTEXTS, PROB_FORMS, OODConfig
+from mjx_pih.pearl.adaptation import NEVER
 from mjx_pih.pearl.context import context_features
 from mjx_pih.pearl.networks import sample_action
 from mjx_pih.pearl.posterior import (
@@ -55,7 +57,7 @@ __all__ = [
 
 
 class OODResult(NamedTuple):
-    first_success: jax.Array  # (trials,) step of the first success; total_steps + 1 if none
+    first_success: jax.Array  # (trials,) step of the first success; adaptation.NEVER if none
     mean_path: jax.Array  # (trials, rounds + 1, latent) posterior mean after exploration, rounds
     variance_path: jax.Array  # (trials, rounds + 1, latent) the same posteriors' variances
     loss_terms: jax.Array  # (trials, rounds, 2, 3) L_OOD's three weighted terms at each round's
@@ -124,13 +126,14 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
       config: an OODConfig, or OODWeights (the α, the baseline and prob_form are read).
       mask: optional (L,) weights in {0, 1} of the context's transitions.
       sample_mask: optional (N,) weights of the samples in the first term; defaults to
-        ``mask`` (the context is the round's). Masked transitions count in no term.
+        ``mask`` when the context is the round's (L = N; another length is refused).
+        Masked transitions count in no term.
     Returns:
       (loss, (posterior, terms)) — the scalar L_OOD, the copy's posterior over the context
       and the (3,) weighted terms (ascent, width, anchor) that sum to the loss.
     """
     post = posterior_of(encoder_apply, encoder_params, context, mask)
-    sample_mask = mask if sample_mask is None else sample_mask
+    sample_mask = _sample_mask(mask, sample_mask, m)
     weight = jnp.ones_like(m) if sample_mask is None else sample_mask
     log_p = log_density(z, post)  # of each zₙ under the current posterior
     # self-normalised: density / Σ density over the round, shifted by the largest log-density
@@ -139,7 +142,10 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
     shifted = weight * jnp.exp(log_p - jnp.where(jnp.isfinite(top), top, 0.0))
     normalised = shifted / jnp.maximum(jnp.sum(shifted), 1e-30)
     form = _code(config, "prob_form", PROB_FORMS)
-    prob = jnp.where(form == 0, jnp.exp(log_p), jnp.where(form == 1, log_p, normalised))
+    # the density's exp only where it is chosen: an unchosen exp that overflows would give
+    # 0 · inf = NaN in the gradient
+    density = jnp.exp(jnp.where(form == 0, log_p, 0.0))
+    prob = jnp.where(form == 0, density, jnp.where(form == 1, log_p, normalised))
     mean_m = jnp.sum(weight * m) / jnp.maximum(jnp.sum(weight), 1.0)
     m = m - config.baseline * mean_m  # the config's bool or a traced 0 / 1
     ascent = -config.alpha_1 * jnp.sum(weight * prob * m)
@@ -148,16 +154,27 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
     return ascent + width + anchor, (post, jnp.stack([ascent, width, anchor]))
 
 
+def _sample_mask(mask, sample_mask, m):
+    """The first term's sample weights: ``sample_mask``, else the context's ``mask``."""
+    if sample_mask is None and mask is not None and mask.shape[0] != m.shape[0]:
+        raise ValueError(f"the context mask has {mask.shape[0]} rows but there are "
+                         f"{m.shape[0]} samples: pass sample_mask")
+    return mask if sample_mask is None else sample_mask
+
+
 def round_update(encoder_apply, config: OODConfig, encoder_params, opt_state, context, z, m,
                  anchor_mean, mask=None, weights: OODWeights | None = None, sample_mask=None,
                  next_context=None, next_mask=None):
     """``config.grad_steps`` Adam steps on L_OOD for one trial's round.
 
-    ``weights``: α and learning rate to use instead of the config's (may be traced).
+    ``weights``: α and learning rate to use instead of the config's (may be traced; without
+    them the config's undecayed α₂: ``round_weights`` gives a later round's).
     ``context``/``mask``: what L_OOD's posterior is inferred from (``ood_loss``);
     ``next_context``/``next_mask``: what the returned posterior is inferred from (default:
-    the same). Returns (encoder_params, opt_state, posterior of the updated copy, the (2, 3)
+    the same; with a masked ``context``, a ``next_context`` needs its ``next_mask``). Returns (encoder_params, opt_state, posterior of the updated copy, the (2, 3)
     loss terms at the first and the last step)."""
+    if next_context is not None and next_mask is None and mask is not None:
+        raise ValueError("round_update: the context is masked: pass next_context's next_mask")
     weights = config if weights is None else weights
     tx = optimizer(weights)
     grad_fn = jax.value_and_grad(ood_loss, has_aux=True)
@@ -199,7 +216,6 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
     motion_key = MOTION_KEYS[pearl.motion_source]
     explore = env.config.episode_length
     rounds = config.rounds(explore)
-    never = total_steps(config, explore) + 1
     env_tasks = jnp.repeat(jnp.asarray(tasks, jnp.float32), trials_per_task, axis=0)
     n = env_tasks.shape[0]
     encoder_apply = trainer.networks.encoder.apply
@@ -215,7 +231,7 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
         mean, log_std = policy(state.obs * scales["obs"], z)
         action, _ = sample_action(key, mean, log_std)
         nxt = jax.vmap(env.step)(state, action)
-        solved = (nxt.info["success"] > 0) & (first_success == never)
+        solved = (nxt.info["success"] > 0) & (first_success == NEVER)
         found = (jnp.where(solved, t, first_success),
                  jnp.where(solved[:, None], nxt.obs, success_obs))
         return auto_reset(first, nxt), found, transition(state, action, nxt, motion_key)
@@ -232,7 +248,7 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
         state, found, step = env_step(state, z_prior, k, t, found, first)
         return (state, found), step
 
-    found = (jnp.full((n,), never, jnp.int32), jnp.zeros_like(first.obs))
+    found = (jnp.full((n,), NEVER, jnp.int32), jnp.zeros_like(first.obs))
     (state, found), explored = jax.lax.scan(
         explore_body, (first, found),
         (jnp.arange(1, explore + 1), jax.random.split(k_explore, explore)))
@@ -285,7 +301,7 @@ def ood_adapt(trainer, params, tasks: jax.Array, key: jax.Array, config: OODConf
         new_encoders, new_opt, new_post, terms = update(
             encoders, opt_states, loss_ctx, z, m, post.mean, loss_mask,
             sample_mask=jnp.ones(z.shape[:2]), next_context=next_ctx, next_mask=next_mask)
-        active = found[0] == never  # a solved trial keeps what it had
+        active = found[0] == NEVER  # a solved trial keeps what it had
         encoders, opt_states, post, sampled, sampled_mask = select(
             active, (new_encoders, new_opt, new_post, next_ctx, next_mask),
             (encoders, opt_states, post, sampled, sampled_mask))
