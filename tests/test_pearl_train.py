@@ -46,6 +46,19 @@ def test_iteration_is_traced_once(env):
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
+def test_posterior_episodes_act_on_a_pooled_context_whatever_the_encoder_trains_on(env):
+    """context_sampling changes the encoder's training input only: with the same keys, the
+    first iteration collects the same episodes under each sampling."""
+    buffers = []
+    for sampling in ("pooled", "window", "mixed"):
+        config = dataclasses.replace(TINY, grad_steps=1, context_sampling=sampling)
+        trainer = make_trainer(env, config, env.tasks(config.num_train_tasks))
+        state, _ = jax.jit(trainer.iteration)(trainer.init(jax.random.PRNGKey(0)))
+        buffers.append(state.rl_buffer.data)
+    for other in buffers[1:]:
+        jax.tree.map(np.testing.assert_array_equal, buffers[0], other)
+
+
 @pytest.mark.parametrize("encoder_posterior", [False, True])
 def test_encoder_buffer_holds_prior_or_both_episodes(env, encoder_posterior):
     """The encoder buffer holds this iteration's prior episodes, and with encoder_posterior

@@ -63,7 +63,8 @@ class PearlConfig:
     """True: posterior episodes enter the encoder buffer too (oyster's
     ``num_steps_posterior``). docs/decisions.md, "Encoder buffer: prior episodes only"."""
     context_sampling: str = "pooled"
-    """The context a task's posterior is inferred from in training: 'pooled' (oyster's:
+    """The context a task's posterior is inferred from in the encoder's training (the
+    posterior episodes always act on a pooled one, as oyster's): 'pooled' (oyster's:
     ``context_batch`` transitions from all the task's prior episodes), 'window' (one env's
     ``episode_length`` consecutive transitions, as trajectory-based adaptation sees) or
     'mixed' (per task and step one of ``CONTEXT_KINDS`` with probabilities ``context_mix``;

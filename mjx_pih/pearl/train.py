@@ -14,6 +14,7 @@ sequential or the concurrent order of one iteration's episodes), and the update
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, NamedTuple
 
@@ -377,8 +378,12 @@ def make_trainer(env, config: PearlConfig, train_tasks, mesh=None) -> Trainer:
     def features(t: Transition, variant) -> jax.Array:
         return context_features(variant, t, scales["obs"], scales["signal"])
 
+    # The posterior episodes act on oyster's pooled context whatever the encoder trains on,
+    # so context_sampling changes the encoder's input alone (docs/decisions.md, "Context mix").
+    pooled = context_sampler(dataclasses.replace(config, context_sampling="pooled"),
+                             lay.length)
     collector = make_collector(env, config, train_tasks, lay, networks, scales, losses[0],
-                               context, features, shard)
+                               pooled, features, shard)
     collection = make_collection(config, lay, collector, shard)
     init_optimization, sgd_step = make_update(config, lay, networks, scales, losses, context,
                                               features)
