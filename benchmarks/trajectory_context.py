@@ -55,7 +55,7 @@ def measure(export: str, num_tasks: int, episodes: int, key) -> dict:
     def episode(k, z):
         """One episode of every env with its own fixed z: transitions (steps, n), success."""
         k_reset, k_scan = jax.random.split(k)
-        trans, success = policy_rollout(
+        trans, success, _ = policy_rollout(
             env, functools.partial(trainer.networks.policy.apply, params["policy"]),
             reset_batch(env, k_reset, env_tasks), z, jax.random.split(k_scan, length),
             motion_key, scales["obs"])

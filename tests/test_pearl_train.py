@@ -46,6 +46,39 @@ def test_iteration_is_traced_once(env):
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
+class _BlowingUpEnv(PointGoalEnv):
+    """The probe, with a physics blow-up restart reported on every third step."""
+
+    def reset_task(self, rng, task):
+        return super().reset_task(rng, task).replace(metrics={"nonfinite_reset": jnp.zeros(())})
+
+    def step(self, state, action):
+        nxt = super().step(state, action)
+        blown = (nxt.info["step_count"] % 3 == 0).astype(jnp.float32)
+        return nxt.replace(metrics={"nonfinite_reset": blown})
+
+
+@pytest.mark.parametrize("concurrent", [False, True])
+def test_an_iteration_counts_its_physics_blow_up_restarts(env, concurrent):
+    config = dataclasses.replace(TINY, grad_steps=1, concurrent_collection=concurrent)
+    envs = config.num_train_tasks * config.envs_per_task
+    per_env = 2 * (env.config.episode_length // 3)  # a prior and a posterior episode
+    for probe, expected in ((env, 0), (_BlowingUpEnv(), envs * per_env)):
+        trainer = make_trainer(probe, config, probe.tasks(config.num_train_tasks))
+        _, metrics = jax.jit(trainer.iteration)(trainer.init(jax.random.PRNGKey(0)))
+        assert float(metrics["nonfinite_resets"]) == expected
+
+
+def test_progress_line_shows_blow_ups_only_when_there_are_some():
+    from mjx_pih.pearl.loop import Progress, progress_line
+
+    def line(resets):
+        return progress_line(Progress(3, 10, 0, 1.0, 2.0, 100.0, 0.5, 0.0,
+                                      {"nonfinite_resets": np.array(resets)}, None, []))
+    assert "blow-ups" not in line([0.0, 0.0])
+    assert "blow-ups 3" in line([1.0, 2.0])  # summed over instances
+
+
 def test_posterior_episodes_act_on_a_pooled_context_whatever_the_encoder_trains_on(env):
     """context_sampling changes the encoder's training input only: with the same keys, the
     first iteration collects the same episodes under each sampling."""

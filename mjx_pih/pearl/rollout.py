@@ -47,13 +47,16 @@ def policy_rollout(env, policy, first, z, keys: jax.Array, motion_key: str,
     """One step per key of every env acting on its own fixed z with actions sampled from
     ``policy(obs · obs_scale, z) -> (mean, log_std)``, auto-resetting to ``first``.
     ``constrain`` is applied to every stepped state (a sharding constraint). Returns the
-    transitions and the success flags, leaves (steps, envs, ...)."""
+    transitions, the success flags and the physics blow-up restarts (the env's
+    ``nonfinite_reset`` metric; 0 for an env without one), leaves (steps, envs, ...)."""
     def body(state, k):
         mean, log_std = policy(state.obs * obs_scale, z)
         action, _ = sample_action(k, mean, log_std)
         nxt = constrain(jax.vmap(env.step)(state, action))
-        return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
-                                        nxt.info["success"])
+        success = nxt.info["success"]
+        blowup = nxt.metrics.get("nonfinite_reset", jnp.zeros_like(success))
+        return auto_reset(first, nxt), (transition(state, action, nxt, motion_key), success,
+                                        blowup)
 
     _, out = jax.lax.scan(body, first, keys)
     return out

@@ -181,24 +181,26 @@ def make_collector(env, config: PearlConfig, train_tasks, lay: Layout, networks,
     def collect(params, z, key, steps, copies=1):
         """``steps`` env steps of every env with its own z (copies · envs, latent). The envs
         are task-major, each task's ``copies`` groups of ``envs_per_task`` side by side.
-        Returns per group its transitions (tasks, envs_per_task · steps, ...) and its
-        fraction of envs that succeeded."""
+        Returns per group its transitions (tasks, envs_per_task · steps, ...), its
+        fraction of envs that succeeded and its count of physics blow-up restarts."""
         k_reset, k_scan = jax.random.split(key)
         tasks_rep = jnp.repeat(train_tasks, copies * lay.envs_per_task, axis=0)
         first = shard(reset_batch(env, k_reset, tasks_rep))
         policy = functools.partial(networks.policy.apply, params["policy"])
-        trans, success = policy_rollout(env, policy, first, z, jax.random.split(k_scan, steps),
-                                        motion_key, scales["obs"], constrain=shard)
+        trans, success, blowup = policy_rollout(
+            env, policy, first, z, jax.random.split(k_scan, steps), motion_key, scales["obs"],
+            constrain=shard)
         solved = jnp.any(success > 0, axis=0).astype(jnp.float32)  # per env, within window
         solved = solved.reshape(lay.num_tasks, copies, lay.envs_per_task).mean(axis=(0, 2))
+        blowups = jnp.sum(blowup, axis=0).reshape(lay.num_tasks, copies, -1).sum(axis=(0, 2))
 
         def group(x, c):  # (steps, envs · copies, ...) → group c: (tasks, ept · steps, ...)
             x = x.reshape(steps, lay.num_tasks, copies, lay.envs_per_task, *x.shape[2:])
             x = jnp.moveaxis(x[:, :, c], 0, 2)
             return x.reshape(lay.num_tasks, -1, *x.shape[3:])
 
-        return [(shard(jax.tree.map(lambda x, c=c: group(x, c), trans)), solved[c])
-                for c in range(copies)]
+        return [(shard(jax.tree.map(lambda x, c=c: group(x, c), trans)), solved[c],
+                 blowups[c]) for c in range(copies)]
 
     def prior_z(key):
         z = jax.random.normal(key, (lay.envs, config.latent_size))
@@ -224,20 +226,24 @@ def make_collection(config: PearlConfig, lay: Layout, collector: Collector, shar
     def store(state, prior, posterior, metrics):
         """The transitions into the RL buffer; the prior's (and with ``encoder_posterior``
         the posterior's) become the encoder buffer."""
-        (prior_trans, prior_success) = prior
+        (prior_trans, prior_success, blowups) = prior
         rl_buffer = buffers.add(state.rl_buffer, prior_trans)
         rl_buffer = rl_buffer._replace(data=shard(rl_buffer.data))
         encoder_buffer = buffers.filled(prior_trans)
         metrics["prior_success"] = prior_success
         env_steps = state.env_steps + lay.envs * lay.prior_steps
         if posterior is not None:
-            post_trans, post_success = posterior
+            post_trans, post_success, post_blowups = posterior
+            blowups = blowups + post_blowups
             rl_buffer = buffers.add(rl_buffer, post_trans)
             if config.encoder_posterior:
                 encoder_buffer = buffers.filled(shard(jax.tree.map(
                     lambda a, b: jnp.concatenate([a, b], axis=1), prior_trans, post_trans)))
             metrics["posterior_success"] = post_success
             env_steps = env_steps + lay.envs * lay.posterior_steps
+        # restarts after a physics blow-up: their transitions enter the buffers as ordinary
+        # ones (next_obs the fresh start), so how many there are is logged
+        metrics["nonfinite_resets"] = blowups
         return state._replace(rl_buffer=rl_buffer, encoder_buffer=encoder_buffer,
                               env_steps=env_steps), metrics
 
