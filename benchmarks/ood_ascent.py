@@ -65,7 +65,7 @@ from mjx_pih.export import load_export
 from mjx_pih.insertion import CONTACT_GIVE_MM
 from mjx_pih.ood_config import OODConfig
 from mjx_pih.pearl import ood
-from mjx_pih.pearl.adaptation import adapt
+from mjx_pih.pearl.adaptation import NEVER, adapt
 from mjx_pih.pearl.train import make_trainer
 
 MM = 1e-3
@@ -239,7 +239,7 @@ def measure(exports: list, loaded: list, args, config: OODConfig, sweep: list,
             for i, agent in enumerate(agents):
                 first = np.asarray(out.first_success[i])
                 agent["plain"] = {"sets": curves(first, sets, args.trials, total),
-                                  "first_success": first.tolist()}
+                                  "first_success": _steps_or_none(first)}
         seconds = time.perf_counter() - start
         for agent in agents:
             agent["timings_s"][method] = seconds  # one program for all agents
@@ -278,7 +278,7 @@ def ascent_summary(out, holes, sets: dict, trials: int, total: int, clearance: f
         begin += len(h) * trials
     terms = np.asarray(out.loss_terms)  # (trials, rounds, first / last step, 3)
     return {"sets": curves(first, sets, trials, total),
-            "first_success": first.tolist(),
+            "first_success": _steps_or_none(first),
             # the env's own success allows the contacts' give past the clearance
             "insertions": int(np.sum(solved & (miss <= clearance + CONTACT_GIVE_MM * MM))),
             "successes": int(solved.sum()),
@@ -293,6 +293,11 @@ def ascent_summary(out, holes, sets: dict, trials: int, total: int, clearance: f
             "mean_paths": {"trials": path_rows,
                            "mean": np.asarray(out.mean_path)[path_rows].tolist(),
                            "variance": np.asarray(out.variance_path)[path_rows].tolist()}}
+
+
+def _steps_or_none(first: np.ndarray) -> list[int | None]:
+    """Each trial's first-success step for the JSON, null for a trial without one."""
+    return [None if int(f) == NEVER else int(f) for f in first]
 
 
 def _median(rows: np.ndarray) -> list[float] | None:

@@ -115,16 +115,16 @@ def test_bad_ood_settings_refused_before_any_move(exported, monkeypatch, capsys,
     assert NoRobot.made == 0
 
 
-@pytest.mark.parametrize("variant", ["OP", "MR"])
-def test_an_export_without_m_is_refused_by_the_adapter_and_before_any_move(
-        variant, tmp_path, monkeypatch, capsys):
+def test_an_op_export_is_refused_by_the_adapter_and_before_any_move(tmp_path, monkeypatch,
+                                                                    capsys):
+    variant = "OP"  # its context holds the sparse reward; MP's and MR's hold m
     pearl = PearlConfig(hidden=(8,), variant=variant)
     nets = make_networks(pearl.latent_size, ENV.action_size, pearl.hidden)
     params = nets.init(jax.random.PRNGKey(0), ENV.obs_size, ENV.action_size,
                        context_size(ENV.obs_size, ENV.action_size))
     out = str(tmp_path / variant)
     export_params(params, pearl, ENV, out)
-    with pytest.raises(ValueError, match="needs an MP export"):
+    with pytest.raises(ValueError, match="OP export"):
         OODAdapter(PearlPolicy.load(out), OODConfig(), explore_steps=3)
     from mjx_pih.deploy import sim_robot
 

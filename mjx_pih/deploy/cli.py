@@ -88,8 +88,8 @@ def _ood_setup(args, manifest: dict):
     from mjx_pih.deploy import export_format
     from mjx_pih.ood_config import OODConfig
 
-    if manifest["variant"] != "MP" or manifest["sensor"] == "force":
-        raise ValueError("--ood needs m in the context (variant MP, sensor camera): "
+    if manifest["variant"] == "OP" or manifest["sensor"] == "force":
+        raise ValueError("--ood needs m in the context (variant MP or MR, sensor camera): "
                          f"got variant {manifest['variant']}, sensor {manifest['sensor']}")
     fields = {"samples": args.ood_samples, "learning_rate": args.ood_lr,
               "grad_steps": args.ood_grad_steps, "step_budget": args.steps,

@@ -186,9 +186,9 @@ class OODAdapter:
         if policy.sensor == "force":  # L_OOD is built on m
             raise ValueError("the OOD latent ascent needs m in the context; a force export's "
                              "context is the F/T reading f")
-        if policy.variant != "MP":  # OP's signal is the sparse reward, MR's the reward
-            raise ValueError(f"the OOD latent ascent needs an MP export (m in the context), "
-                             f"got {policy.variant}")
+        if policy.variant == "OP":  # its context signal is the sparse reward, not m
+            raise ValueError("the OOD latent ascent needs m in the context (an MP or MR "
+                             "export); an OP export's context holds the sparse reward")
         self.policy, self.config, self.explore_steps = policy, config, int(explore_steps)
         self.sample_actions = sample_actions
         self.rng = np.random.default_rng(seed)

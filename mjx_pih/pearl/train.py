@@ -170,7 +170,7 @@ class Collector(NamedTuple):
 
     prior_z: Any  # key -> z (envs, latent) ~ N(0, I) (0 without context)
     posterior_z: Any  # (params, encoder_buffer, k_ctx, k_z, variant, hyper) -> z per env
-    collect: Any  # (params, z, key, steps, copies) -> [(transitions, success)] per group
+    collect: Any  # (params, z, key, steps, copies) -> [(transitions, success, blow-ups)] per group
 
 
 def make_collector(env, config: PearlConfig, train_tasks, lay: Layout, networks, scales,
