@@ -67,9 +67,8 @@ from mjx_pih.pearl.distill import (
     DistillConfig,
     collect,
     init_student,
-    known_buffer,
     make_train_student,
-    skips_missed_m,
+    teacher_known,
     trainer_features,
     with_force_encoder,
 )
@@ -150,8 +149,8 @@ def run(args) -> dict:
         collect_fn = jax.jit(lambda p, t, k, config=config: collect(trainer, p, t, k, config))
         data = collect_fn(params, jnp.asarray(distill_tasks, jnp.float32), k_collect)
         student = init_student(k_init, encoder, env.observation_size, env.action_size)
-        known = (pad(known_buffer(data.known, data.actual), capacity)
-                 if skips_missed_m(trainer, config) else None)  # camera m's missed moves
+        known = teacher_known(trainer, config, data)  # camera m's missed moves, if left out
+        known = None if known is None else pad(known, capacity)
         student, metrics = train(k_train, params["encoder"], student,
                                  pad(data.actual, capacity), pad(data.alternative, capacity),
                                  known)

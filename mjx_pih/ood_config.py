@@ -131,3 +131,26 @@ class OODConfig:
         """Cumulative steps of the whole loop: the exploration and every full round of N
         (at most ``step_budget``: a part round is not run)."""
         return explore_steps + self.rounds(explore_steps) * self.samples
+
+
+def sample_mask_of(mask, sample_mask, samples: int):
+    """L_OOD's first-term sample weights, for both sides: ``sample_mask``, else the
+    context's ``mask`` when the context is the round's (one row per sample).
+
+    Raises:
+      ValueError: the context mask has another length and no ``sample_mask`` is given.
+    """
+    if sample_mask is None and mask is not None and len(mask) != samples:
+        raise ValueError(f"the context mask has {len(mask)} rows but there are {samples} "
+                         "samples: pass sample_mask")
+    return mask if sample_mask is None else sample_mask
+
+
+def check_next_mask(mask, next_context, next_mask) -> None:
+    """A round's next posterior over a masked context's other context needs its own mask.
+
+    Raises:
+      ValueError: ``next_context`` without ``next_mask`` while ``mask`` is given.
+    """
+    if next_context is not None and next_mask is None and mask is not None:
+        raise ValueError("round_update: the context is masked: pass next_context's next_mask")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from mjx_pih.deploy.runner import MIN_VARIANCE, PearlPolicy, softplus
-from mjx_pih.ood_config import OODConfig
+from mjx_pih.ood_config import OODConfig, check_next_mask, sample_mask_of
 
 ADAM_B1, ADAM_B2, ADAM_EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults
 
@@ -52,10 +52,7 @@ def ood_loss_and_grad(layers, context, z, m, anchor_mean, config: OODConfig, mas
     x = np.asarray(context, np.float64)
     z, m = np.asarray(z, np.float64), np.asarray(m, np.float64)
     w = np.ones(len(x)) if mask is None else np.asarray(mask, np.float64)
-    if sample_mask is None and mask is not None and len(mask) != len(m):
-        raise ValueError(f"the context mask has {len(mask)} rows but there are {len(m)} "
-                         "samples: pass sample_mask")
-    sample_mask = mask if sample_mask is None else sample_mask
+    sample_mask = sample_mask_of(mask, sample_mask, len(m))
     ws = np.ones(len(m)) if sample_mask is None else np.asarray(sample_mask, np.float64)
     if config.baseline:  # m is data: the baseline shifts it and changes no derivative
         m = m - np.sum(ws * m) / max(np.sum(ws), 1.0)
@@ -145,8 +142,7 @@ def round_update(layers, adam: Adam, context, z, m, anchor_mean, config: OODConf
     """``config.grad_steps`` Adam steps on L_OOD with round ``round_index``'s α₂; returns
     (layers, posterior over ``next_context`` (default: ``context``; a ``next_context`` needs
     its ``next_mask``), last loss)."""
-    if next_context is not None and next_mask is None and mask is not None:
-        raise ValueError("round_update: the context is masked: pass next_context's next_mask")
+    check_next_mask(mask, next_context, next_mask)
     loss = np.nan
     alpha_2 = config.alpha_2_at(round_index)
     for _ in range(config.grad_steps):

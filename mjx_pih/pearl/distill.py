@@ -313,6 +313,12 @@ def skips_missed_m(trainer, config: DistillConfig) -> bool:
     return config.motion_source == "camera" and trainer.config.motion_source != "camera"
 
 
+def teacher_known(trainer, config: DistillConfig, data: Collected):
+    """The ``known_buffer`` of ``data`` where the teacher's posteriors leave camera m's
+    missed moves out (``skips_missed_m``), else None (every transition counts)."""
+    return known_buffer(data.known, data.actual) if skips_missed_m(trainer, config) else None
+
+
 def with_force_encoder(params: dict[str, Any], student_params) -> dict[str, Any]:
     """The teacher's params (policy, m encoder, critics: untouched) plus the F/T encoder."""
     return {**params, FORCE_ENCODER: student_params}
@@ -390,8 +396,6 @@ def distill(trainer, params, tasks: jax.Array, key: jax.Array, config: DistillCo
       training metrics)."""
     k_collect, k_train = jax.random.split(key)
     data = jax.jit(lambda p, t, k: collect(trainer, p, t, k, config))(params, tasks, k_collect)
-    known = (known_buffer(data.known, data.actual) if skips_missed_m(trainer, config)
-             else None)
     agent, metrics = train_from_buffers(trainer, params, data.actual, data.alternative, k_train,
-                                        config, known)
+                                        config, teacher_known(trainer, config, data))
     return agent, data, metrics

@@ -1168,8 +1168,9 @@ def progress_line(p: Progress) -> str:
              f"{p.env_steps_per_s:,.0f} env steps/s", f"critic {mean('critic_loss'):.3f}",
              f"kl {mean('kl'):.2f}", f"prior {mean('prior_success'):.2f}",
              f"post {mean('posterior_success'):.2f}"]
-    if float(np.sum(row.get("nonfinite_resets", 0.0))) > 0:  # shown only when there are
-        parts.append(f"blow-ups {float(np.sum(row['nonfinite_resets'])):.0f}")
+    blowups = float(np.sum(row.get("nonfinite_resets", 0.0)))  # over instances
+    if blowups > 0:  # shown only when there are some
+        parts.append(f"blow-ups {blowups:.0f}")
     if "train_success" in row:
         parts.append(f"train@K {mean('train_success'):.2f} test@K {mean('test_success'):.2f}")
     return " | ".join(parts)

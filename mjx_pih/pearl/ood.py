@@ -28,7 +28,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_pih.ood_config import POSTERIOR_CONTEXTS, PROB_FORMS, OODConfig
+from mjx_pih.ood_config import (
+    POSTERIOR_CONTEXTS,
+    PROB_FORMS,
+    OODConfig,
+    check_next_mask,
+    sample_mask_of,
+)
 from mjx_pih.pearl.adaptation import NEVER
 from mjx_pih.pearl.context import context_features
 from mjx_pih.pearl.networks import sample_action
@@ -133,7 +139,7 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
       and the (3,) weighted terms (ascent, width, anchor) that sum to the loss.
     """
     post = posterior_of(encoder_apply, encoder_params, context, mask)
-    sample_mask = _sample_mask(mask, sample_mask, m)
+    sample_mask = sample_mask_of(mask, sample_mask, m.shape[0])
     weight = jnp.ones_like(m) if sample_mask is None else sample_mask
     log_p = log_density(z, post)  # of each zₙ under the current posterior
     # self-normalised: density / Σ density over the round, shifted by the largest log-density
@@ -154,14 +160,6 @@ def ood_loss(encoder_params, encoder_apply, context, z, m, anchor_mean,
     return ascent + width + anchor, (post, jnp.stack([ascent, width, anchor]))
 
 
-def _sample_mask(mask, sample_mask, m):
-    """The first term's sample weights: ``sample_mask``, else the context's ``mask``."""
-    if sample_mask is None and mask is not None and mask.shape[0] != m.shape[0]:
-        raise ValueError(f"the context mask has {mask.shape[0]} rows but there are "
-                         f"{m.shape[0]} samples: pass sample_mask")
-    return mask if sample_mask is None else sample_mask
-
-
 def round_update(encoder_apply, config: OODConfig, encoder_params, opt_state, context, z, m,
                  anchor_mean, mask=None, weights: OODWeights | None = None, sample_mask=None,
                  next_context=None, next_mask=None):
@@ -173,8 +171,7 @@ def round_update(encoder_apply, config: OODConfig, encoder_params, opt_state, co
     ``next_context``/``next_mask``: what the returned posterior is inferred from (default:
     the same; with a masked ``context``, a ``next_context`` needs its ``next_mask``). Returns (encoder_params, opt_state, posterior of the updated copy, the (2, 3)
     loss terms at the first and the last step)."""
-    if next_context is not None and next_mask is None and mask is not None:
-        raise ValueError("round_update: the context is masked: pass next_context's next_mask")
+    check_next_mask(mask, next_context, next_mask)
     weights = config if weights is None else weights
     tx = optimizer(weights)
     grad_fn = jax.value_and_grad(ood_loss, has_aux=True)
