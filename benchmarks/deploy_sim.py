@@ -27,6 +27,27 @@ from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih.deploy import cli
 
 
+def result_of(args, argv, summaries) -> dict:
+    """The record of the runs done so far (``partial`` until both task sets ran)."""
+    with open(os.path.join(args.export_dir, "manifest.json")) as f:
+        manifest = json.load(f)
+    first = summaries["train"]
+    return {
+        **run_header("deploy_sim", "benchmarks.deploy_sim", argv, args.commit),
+        "partial": set(summaries) != {"train", "test"},
+        "export_manifest": {k: manifest.get(k) for k in
+                            ("variant", "sensor", "latent_size", "pearl_config", "commit",
+                             "train_success", "test_success")},
+        "shape": args.shape,
+        "robot_geometry": first["robot_geometry"],
+        "motion": first["motion"],
+        "missed_m": first["missed_m"],
+        "success_test": first["success_test"],
+        "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
+        "summaries": summaries,
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("export_dir")
@@ -52,34 +73,28 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for which in ("train", "test"):
             path = os.path.join(tmp, f"{which}.json")
-            rc = cli.main([args.export_dir, "--tasks", which, "--episodes", str(args.episodes),
-                           "--steps", str(args.steps), "--seed", str(args.seed),
-                           "--shape", args.shape,
-                           "--quiet", "--out", path]
-                          + (["--mode", args.mode] if args.mode else [])
-                          # camera m only: an OP export refuses a --missed-m of its own
-                          + (["--missed-m", args.missed_m] if args.missed_m != "auto" else [])
-                          + (["--privileged-m"] if args.privileged_m else [])
-                          + (["--allow-unsigned"] if args.allow_unsigned else []))
+            try:
+                rc = cli.main([args.export_dir, "--tasks", which, "--episodes",
+                               str(args.episodes), "--steps", str(args.steps),
+                               "--seed", str(args.seed), "--shape", args.shape,
+                               "--quiet", "--out", path]
+                              + (["--mode", args.mode] if args.mode else [])
+                              # camera m only: an OP export refuses a --missed-m of its own
+                              + (["--missed-m", args.missed_m] if args.missed_m != "auto"
+                                 else [])
+                              + (["--privileged-m"] if args.privileged_m else [])
+                              + (["--allow-unsigned"] if args.allow_unsigned else []))
+            except BaseException:
+                if summaries:  # the training tasks' run is kept, marked partial
+                    write_result(args.out, result_of(args, argv, summaries))
+                raise
             if rc != 0:
+                if summaries:
+                    write_result(args.out, result_of(args, argv, summaries))
                 return rc
             with open(path) as f:
                 summaries[which] = json.load(f)
-    with open(os.path.join(args.export_dir, "manifest.json")) as f:
-        manifest = json.load(f)
-    result = {
-        **run_header("deploy_sim", "benchmarks.deploy_sim", argv, args.commit),
-        "export_manifest": {k: manifest.get(k) for k in
-                            ("variant", "sensor", "latent_size", "pearl_config", "commit",
-                             "train_success", "test_success")},
-        "shape": args.shape,
-        "robot_geometry": summaries["train"]["robot_geometry"],
-        "motion": summaries["train"]["motion"],
-        "missed_m": summaries["train"]["missed_m"],
-        "success_test": summaries["train"]["success_test"],
-        "success_rate": {k: v["success_rate"] for k, v in summaries.items()},
-        "summaries": summaries,
-    }
+    result = result_of(args, argv, summaries)
     rates = result["success_rate"]
     print(f"{args.shape}: success within {args.steps} steps: train {rates['train']:.0%}, "
           f"test {rates['test']:.0%}")

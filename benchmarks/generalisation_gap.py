@@ -60,6 +60,9 @@ def analyse(path: str) -> dict:
         result = json.load(f)
     if result.get("benchmark") != "deploy_sim":
         raise ValueError(f"{path} is not a deploy_sim result")
+    if "test" not in result["summaries"]:
+        raise ValueError(f"{path} is a partial deploy_sim result (its test-hole run did not "
+                         "finish); rerun benchmarks.deploy_sim")
     train = training_holes_mm(result["export_manifest"])
     train_holes, _ = episodes(result, "train")
     off = nearest_mm(train_holes, train).max()

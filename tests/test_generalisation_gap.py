@@ -59,3 +59,14 @@ def test_more_training_holes_cover_more_test_holes():
     few, many = gap.coverage([8, 64], holes=500)
     assert many["within_1_mm"] > few["within_1_mm"]
     assert many["max_mm"] < few["max_mm"]
+
+
+def test_a_partial_result_is_refused(tmp_path):
+    path, _ = _result(tmp_path)
+    with open(path) as f:
+        result = json.load(f)
+    del result["summaries"]["test"]
+    with open(path, "w") as f:
+        json.dump(result, f)
+    with pytest.raises(ValueError, match="partial"):
+        gap.analyse(path)

@@ -216,6 +216,26 @@ def test_op_runs_on_a_robot_of_any_sensors_through_the_cli(op_export):
     assert len(robots) == 1 and len(robots[0].moves) == 3
 
 
+def test_deploy_sim_keeps_the_training_run_when_the_test_run_crashes(op_export, tmp_path,
+                                                                     monkeypatch):
+    from benchmarks import deploy_sim
+
+    real = deploy_sim.cli.main
+
+    def crash_on_test(argv):
+        if argv[argv.index("--tasks") + 1] == "test":
+            raise RuntimeError("robot fault")
+        return real(argv)
+
+    monkeypatch.setattr(deploy_sim.cli, "main", crash_on_test)
+    out = tmp_path / "op.json"
+    with pytest.raises(RuntimeError, match="robot fault"):
+        deploy_sim.main([op_export, "--episodes", "2", "--steps", "3", "--out", str(out)])
+    record = json.loads(out.read_text())
+    assert record["partial"] is True and list(record["summaries"]) == ["train"]
+    assert len(record["summaries"]["train"]["per_episode"]) == 2
+
+
 def test_deploy_sim_records_op_on_a_gear_shape_for_the_figure(op_export, tmp_path):
     from benchmarks import deploy_sim
     from benchmarks import shape_success_figure as ssf
@@ -224,6 +244,7 @@ def test_deploy_sim_records_op_on_a_gear_shape_for_the_figure(op_export, tmp_pat
     assert deploy_sim.main([op_export, "--episodes", "2", "--steps", "3", "--shape", "GPGH",
                             "--out", str(out)]) == 0
     record = json.loads(out.read_text())
+    assert record["partial"] is False
     assert record["shape"] == "GPGH" and record["motion"] == "sparse success r"
     runs, skipped = ssf.runs_of(str(out), record)
     assert skipped == []
