@@ -102,6 +102,11 @@ COLLECTION_ROBOT_SEED = 1_000_000
 """Collection robots' seeds start here, apart from the deployment robot's --seed."""
 
 
+def deploy_seed(args) -> int:
+    """The deployment robot's and test holes' seed: ``--deploy-seed``, else ``--seed``."""
+    return args.seed if args.deploy_seed is None else args.deploy_seed
+
+
 def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = False) -> dict:
     """``mjx-pih-deploy`` on ``shape``: the summary's success, steps and stops, and each
     episode's hole, success and steps (the success-against-steps curves need them)."""
@@ -109,7 +114,8 @@ def deploy(export_dir: str, shape: str, which: str, args, privileged: bool = Fal
         path = os.path.join(tmp, "summary.json")
         rc = cli.main([export_dir, "--shape", shape, "--tasks", which,
                        "--episodes", str(args.episodes), "--steps", str(args.adapt_steps),
-                       "--mode", args.mode, "--seed", str(args.seed), "--quiet", "--out", path,
+                       "--mode", args.mode, "--seed", str(deploy_seed(args)), "--quiet",
+                       "--out", path,
                        "--ft-tare", str(args.ft_tare)]
                       + (["--privileged-m"] if privileged else []))
         if rc != 0:
@@ -202,7 +208,7 @@ def run(args) -> dict[str, dict]:
     for i, shape in enumerate(args.shapes):
         t0 = time.perf_counter()
         # the collection robot's own stream: not the deployment robot's (mjx-pih-deploy
-        # --seed args.seed) nor the collection's sampling (seed args.seed + i)
+        # --seed deploy_seed(args)) nor the collection's sampling (seed args.seed + i)
         robot = SimRobot(env_config, seed=COLLECTION_ROBOT_SEED + 100 * args.seed + i,
                          render=args.motion == "camera", shape=shape)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
@@ -270,6 +276,7 @@ def run(args) -> dict[str, dict]:
             "dagger_rounds": rounds,
             "distill_tasks": distill_tasks.tolist(),
             "episodes": args.episodes, "adapt_steps": args.adapt_steps, "mode": args.mode,
+            "deploy_seed": deploy_seed(args),
             "ft_tare": args.ft_tare,
             "distillation": row, "cpsh_mjx_distillation": cpsh_row, "success": success,
             "exports": {"own": own, "cpsh_transfer": cpsh, "floor": floor},
@@ -301,6 +308,9 @@ def main(argv=None) -> int:
     parser.add_argument("--adapt-steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default="single")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--deploy-seed", type=int, default=None,
+                        help="mjx-pih-deploy's --seed (its robot and test holes; default "
+                             "--seed): a draw of test holes no recipe was chosen on")
     parser.add_argument("--motion", choices=sorted(MOTION_NOTES), default="privileged",
                         help="the actual context's m: the shape's true hole, or camera m from "
                              "the wrist images (square shapes only)")

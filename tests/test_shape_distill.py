@@ -431,3 +431,28 @@ def test_a_stop_while_returning_to_the_start_is_a_tolerated_stop(teacher, env_co
         assert data.safety_stops == len(calls) >= 1
         with pytest.raises(SafetyStop, match="could not return"):
             collector(max_stops=0)
+
+
+@pytest.mark.parametrize("deploy_seed, expected", [(None, "1"), (101, "101")])
+def test_distill_shapes_deploys_on_the_deploy_seed(monkeypatch, deploy_seed, expected):
+    """``--deploy-seed`` (held-out test holes) reaches mjx-pih-deploy; without it, ``--seed``."""
+    import argparse
+    import json
+
+    from benchmarks import distill_shapes
+
+    seen = []
+
+    def fake_deploy(argv):
+        seen.append(argv[argv.index("--seed") + 1])
+        keys = ("success_rate", "success_test", "depth_only_successes",
+                "mean_steps_to_success", "safety_stops", "episodes", "wall_clock_s")
+        with open(argv[argv.index("--out") + 1], "w") as f:
+            json.dump({**dict.fromkeys(keys, 0), "per_episode": []}, f)
+        return 0
+
+    monkeypatch.setattr(distill_shapes.cli, "main", fake_deploy)
+    args = argparse.Namespace(seed=1, deploy_seed=deploy_seed, episodes=1, adapt_steps=5,
+                              mode="single", ft_tare=0)
+    distill_shapes.deploy("export", "CPSH", "test", args)
+    assert seen == [expected] and distill_shapes.deploy_seed(args) == int(expected)
