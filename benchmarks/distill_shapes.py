@@ -95,7 +95,8 @@ MOTION_NOTES = {
     "privileged": "the actual context's m is the privileged m from the shape's true hole; the "
                   "paper used camera m",
     "camera": "the actual context's m is camera m from the wrist images (as the paper's); "
-              "moves whose features were missed are left out of the teacher's posteriors"}
+              "moves whose features were missed are left out of a privileged-m teacher's "
+              "posteriors (a camera-m teacher's take them with 0 terms, as it was trained)"}
 
 
 COLLECTION_ROBOT_SEED = 1_000_000

@@ -157,6 +157,21 @@ def camera_data(teacher, env_config):
 
 
 @pytest.mark.slow
+def test_a_camera_m_teacher_keeps_its_missed_moves_with_zero_terms(camera_data, env_config):
+    """A teacher trained on camera m saw 0 terms for a missed move (deployment's "zero"):
+    collection marks every move known, where a privileged-m teacher's leaves some out."""
+    _, privileged_teacher = camera_data
+    assert not privileged_teacher.known.all()
+    camera_teacher = PearlPolicy.load(EXPORT)
+    manifest = camera_teacher.manifest
+    camera_teacher.manifest = {**manifest, "pearl_config": {**manifest["pearl_config"],
+                                                            "motion_source": "camera"}}
+    robot = SimRobot(env_config, seed=0, render=True, shape="CPSH")
+    data = collect_on_robot(camera_teacher, robot, TASKS, SAMPLES, seed=0, motion="camera")
+    assert data.known.all()
+
+
+@pytest.mark.slow
 def test_camera_collection_takes_m_from_the_images(camera_data, env_config):
     """Camera m on CPSH: a move is known when both images showed the features (some are
     not: the peg hides the hole near it); a known move's m has the privileged m's sign on

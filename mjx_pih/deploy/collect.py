@@ -13,9 +13,11 @@ m is, by ``motion``, the privileged m from the robot's true hole (``privileged_m
 summed over axes, as the env's ``motion_to_hole``; a simulated robot) or camera m from the
 wrist images before and after each move (``session.CameraSense``), as the paper collected on
 its real robot. The image detector knows the square hole only, so camera m is for the square
-scenes (CPSH, CPSH-L). A move whose features were missed has no camera m: it stays in the
-alternative context (f is read every move) and is marked unknown in ``RobotCollection.known``,
-so the teacher's posteriors leave it out, as deployment does for a privileged-m agent.
+scenes (CPSH, CPSH-L). A move whose features were missed is handled as deployment handles it
+for this teacher (``session.missed_m_for``): for a teacher trained on privileged m it has no
+camera m, stays in the alternative context (f is read every move) and is marked unknown in
+``RobotCollection.known``, so the teacher's posteriors leave it out; a camera-m teacher was
+trained on 0 terms for it, so it is known with those.
 
 ``collect_adaptive`` stores the same two contexts from deployment-like trials instead: an
 actor adapts online (``runner.Adapter``, single-transition) from its own context — the F/T
@@ -37,6 +39,7 @@ from mjx_pih.deploy.runner import Adapter, PearlPolicy
 from mjx_pih.deploy.session import (
     CameraSense,
     detect_success,
+    missed_m_for,
     return_to_start,
     setup_from_manifest,
 )
@@ -82,12 +85,14 @@ def _reward(pose: np.ndarray, task: np.ndarray, hole_depth: float) -> float:
 
 
 class _Motion:
-    """Each move's m for the actual context: privileged, or camera m (``CameraSense``, missed
-    features skipped: the move's m is then unknown)."""
+    """Each move's m for the actual context: privileged, or camera m (``CameraSense``) with
+    missed features as the teacher was trained (``session.missed_m_for``: a camera-m teacher
+    saw 0 terms, so the move counts; else the move's m is unknown and left out)."""
 
-    def __init__(self, robot, setup, motion: str):
+    def __init__(self, robot, setup, motion: str, manifest: dict):
         self.robot = robot
-        self.camera = CameraSense(robot, setup, "camera", "skip") if motion == "camera" else None
+        self.camera = (CameraSense(robot, setup, "camera", missed_m_for(manifest))
+                       if motion == "camera" else None)
 
     def start(self, pose) -> None:
         """A new episode (or trial) starts at ``pose``: the camera's first image."""
@@ -203,7 +208,7 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
         episode (``SafeRobot.tare``), as ``session.run_trial`` does with the same setting.
       motion: the actual context's m, ``"privileged"`` or ``"camera"`` (``MOTIONS``); the
         posterior phase's posteriors draw from the prior phase's known moves only (none
-        known: z ~ prior).
+        known: z ~ prior); a camera-m teacher's missed moves count, with 0 terms.
     Returns:
       ``RobotCollection``; each task's runs one after another, each run's moves in order
       (prior phase of every run, then the posterior phase).
@@ -226,7 +231,7 @@ def collect_on_robot(policy: PearlPolicy, robot, tasks, samples: int, prior_epis
     safe = SafeRobot(robot, manifest["step_bound"], manifest["workspace_low"],
                      manifest["workspace_high"], force_limit)
     rng = np.random.default_rng(seed)
-    sense = _Motion(robot, setup, motion)
+    sense = _Motion(robot, setup, motion, manifest)
     latent = policy.latent_size
     actual, alternative, known = [], [], []
     prior_hits = posterior_hits = stops = 0
@@ -341,7 +346,7 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
                      manifest["workspace_high"], force_limit)
     force = actor.sensor == "force"
     rng = np.random.default_rng(seed)
-    sense = _Motion(robot, setup, motion)
+    sense = _Motion(robot, setup, motion, manifest)
     actual, alternative, known = [], [], []
     complete = hits = stops = 0
     for task in tasks:
