@@ -160,6 +160,7 @@ def run(args) -> dict:
                "collection_prior_success": float(data.prior_success),
                "collection_posterior_success": float(data.posterior_success),
                "known_m_fraction": float(jnp.mean(data.known)),  # 1 with privileged m
+               "collection_nonfinite_resets": int(data.nonfinite_resets),
                "final_loss": float(jnp.mean(metrics["loss"][-50:])),
                "final_mean_error": float(jnp.mean(metrics["mean_error"][-50:])),
                "final_teacher_std": float(jnp.mean(metrics["teacher_std"][-50:])),

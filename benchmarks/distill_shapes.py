@@ -184,6 +184,7 @@ def run(args) -> dict[str, dict]:
         cpsh_row = {"seconds": time.perf_counter() - t0,
                     "collection_prior_success": float(cpsh_data.prior_success),
                     "collection_posterior_success": float(cpsh_data.posterior_success),
+                    "collection_nonfinite_resets": int(cpsh_data.nonfinite_resets),
                     **training_summary(cpsh_metrics)}
         print(f"CPSH (MJX) encoder: loss {cpsh_row['first_loss']:.2f} → "
               f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)

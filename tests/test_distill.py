@@ -428,3 +428,29 @@ def test_camera_m_collection_marks_missed_moves_for_a_privileged_teacher(monkeyp
         assert (seen["known"] is not None) == masked
         if masked:
             np.testing.assert_array_equal(np.asarray(seen["known"].data), known)
+
+
+class _BlowingUpPegEnv(PegInHoleEnv):
+    """The env, with a physics blow-up restart reported on every third step of an episode."""
+
+    def step(self, state, action):
+        nxt = super().step(state, action)
+        blown = (nxt.info["step_count"] % 3 == 0).astype(jnp.float32)
+        return nxt.replace(metrics={**nxt.metrics, "nonfinite_reset": blown})
+
+
+@pytest.mark.slow
+def test_collection_counts_its_physics_blow_up_restarts():
+    from mjx_pih.pearl import distill as distill_module
+
+    train_tasks = np.array([[0.002, -0.001, 0.0], [-0.003, 0.002, 0.0]], np.float32)
+    config = DistillConfig(samples=2 * 4 * 2 * 4, num_tasks=2, meta_batch=2, context_batch=8,
+                           steps=1)  # 4 envs a task, a prior and a posterior episode of 4
+    pearl = PearlConfig(num_train_tasks=2, meta_batch=2, hidden=(16, 16), envs_per_task=1)
+    for env, expected in ((PegInHoleEnv(EnvConfig(episode_length=4)), 0),
+                          (_BlowingUpPegEnv(EnvConfig(episode_length=4)), 2 * 4 * 2)):
+        trainer = make_trainer(env, pearl, train_tasks)
+        params = trainer.init(jax.random.PRNGKey(0)).params
+        data = distill_module.collect(trainer, params, jnp.asarray(train_tasks),
+                                      jax.random.PRNGKey(1), config)
+        assert int(data.nonfinite_resets) == expected

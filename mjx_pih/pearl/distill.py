@@ -132,6 +132,7 @@ class Collected(NamedTuple):
     prior_success: jax.Array  # () fraction of envs that succeeded in the prior phase
     posterior_success: jax.Array  # () the same in the posterior phase (0 without one)
     known: jax.Array  # (tasks, n) bool: the step's m is known (camera m: both detections)
+    nonfinite_resets: jax.Array  # () physics blow-ups restarted (their steps are stored)
 
 
 def gaussian_kl(p: Gaussian, q: Gaussian) -> jax.Array:
@@ -260,7 +261,8 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
 
     def rollout(k, z, steps):
         """``steps`` steps of every env on its own z: (actual, alternative) per task
-        (tasks, per_task · steps, ...) and the fraction of envs that succeeded."""
+        (tasks, per_task · steps, ...), the fraction of envs that succeeded and the
+        physics blow-ups restarted."""
         k_reset, k_scan = jax.random.split(k)
         first = reset_batch(env, k_reset, env_tasks)
 
@@ -273,20 +275,22 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
                      if config.motion_source == "camera" else jnp.ones(n, bool))
             out = (transition(state, action, nxt, motion_key), force_context(state, action, nxt),
                    known)
-            return auto_reset(first, nxt), (out, nxt.info["success"])
+            return auto_reset(first, nxt), (out, nxt.info["success"],
+                                            nxt.metrics["nonfinite_reset"])
 
-        _, (out, success) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
+        _, (out, success, blowups) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
 
         def per_task_major(x):  # (steps, n, ...) → (tasks, per_task · steps, ...)
             x = jnp.swapaxes(x, 0, 1)
             return x.reshape(config.num_tasks, per_task * steps, *x.shape[2:])
 
-        return jax.tree.map(per_task_major, out), jnp.mean(jnp.any(success > 0, axis=0))
+        return (jax.tree.map(per_task_major, out), jnp.mean(jnp.any(success > 0, axis=0)),
+                jnp.sum(blowups))
 
     k_z, k_prior, k_ctx, k_post_z, k_post = jax.random.split(key, 5)
     z = sample(k_z, prior(trainer.config.latent_size, (n,)))
-    (actual, alternative, known), prior_success = rollout(k_prior, z,
-                                                          config.prior_episodes * length)
+    (actual, alternative, known), prior_success, blowups = rollout(
+        k_prior, z, config.prior_episodes * length)
     posterior_success = jnp.zeros(())
     if config.posterior_episodes:
         # Each env's z: the teacher's posterior from its own draw of the task's prior phase
@@ -297,13 +301,14 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
                 if skips_missed_m(trainer, config) else None)
         post = product_of_gaussians(*trainer.networks.encoder.apply(
             params["encoder"], teacher_features(context)), mask)
-        (post_actual, post_alt, post_known), posterior_success = rollout(
+        (post_actual, post_alt, post_known), posterior_success, post_blowups = rollout(
             k_post, sample(k_post_z, post), config.posterior_episodes * length)
+        blowups = blowups + post_blowups
         actual, alternative, known = (
             jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1), x, y)
             for x, y in ((actual, post_actual), (alternative, post_alt), (known, post_known)))
     return Collected(buffers.filled(actual), buffers.filled(alternative), prior_success,
-                     posterior_success, known)
+                     posterior_success, known, blowups)
 
 
 def skips_missed_m(trainer, config: DistillConfig) -> bool:
