@@ -116,3 +116,37 @@ def test_manifest_force_scale_is_validated(force_export, agent, tmp_path):
     relabelled = {k: v for k, v in manifest.items() if k != export_format.FORCE_SCALE_FIELD}
     with pytest.raises(export_format.ExportError, match="encoder shapes"):
         PearlPolicy(arrays, {**relabelled, "sensor": "camera"})
+
+
+def test_runner_matches_the_distillation_trainers_own_features(tmp_path):
+    """The NumPy runner's force context equals the one the distillation trains on
+    (``distill.trainer_features`` over a trainer's scales), for an env of other step sizes
+    and yaw: the export's scales come from the same configs as the trainer's, not a copy."""
+    from mjx_pih.env import PegInHoleEnv
+    from mjx_pih.pearl.distill import trainer_features
+    from mjx_pih.pearl.train import make_trainer
+
+    env_config = EnvConfig(variant="orientation", max_step_mm=1.5, max_yaw_step_deg=3.0)
+    env = PegInHoleEnv(env_config)
+    pearl = PearlConfig(num_train_tasks=2, meta_batch=2, hidden=(16, 16), envs_per_task=1)
+    trainer = make_trainer(env, pearl, np.zeros((2, 3), np.float32))
+    params = trainer.init(jax.random.PRNGKey(0)).params
+    student = jax.tree.map(lambda x: x * 3.0, init_student(
+        jax.random.PRNGKey(1), trainer.networks.encoder, env.observation_size,
+        env.action_size))
+    out = str(tmp_path / "force")
+    export_params(with_force_encoder(params, student), pearl, env_config, out, sensor="force")
+    policy = PearlPolicy.load(out)
+    rng = np.random.default_rng(1)
+    n = 20
+    o = np.concatenate([rng.uniform(-5e-3, 5e-3, (n, 3)), rng.uniform(-0.2, 0.2, (n, 1))], 1)
+    a = rng.uniform(-1, 1, (n, 4))
+    o2 = o + a * np.array([1.5e-3] * 3 + [np.deg2rad(3.0)])
+    f = np.concatenate([rng.normal(0, 1.0, (n, 3)), rng.normal(0, 0.01, (n, 3))], axis=1)
+    mean, var = policy.encode(policy.context_features(o, a, o2, f))
+    _, student_features = trainer_features(trainer)
+    c = ForceContext(*(jnp.asarray(x, jnp.float32) for x in (o, a, f, o2)))
+    j_mean, j_var = trainer.networks.encoder.apply(student, student_features(c))
+    np.testing.assert_allclose(mean, j_mean, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(var, j_var, atol=1e-5, rtol=1e-5)
+    assert np.std(mean) > 1e-3
