@@ -181,7 +181,10 @@ def run(args) -> dict[str, dict]:
             trainer, params, jnp.asarray(distill_tasks, jnp.float32),
             jax.random.fold_in(key, 2), config)
         cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
-        cpsh_row = {"seconds": time.perf_counter() - t0,
+        # the teacher's --samples on z ~ prior in MJX, untared f: no DAgger rounds, so
+        # fewer samples than the own encoder's total when there are rounds
+        cpsh_row = {"seconds": time.perf_counter() - t0, "samples": config.samples,
+                    "ft_tare": 0,
                     "collection_prior_success": float(cpsh_data.prior_success),
                     "collection_posterior_success": float(cpsh_data.posterior_success),
                     "collection_nonfinite_resets": int(cpsh_data.nonfinite_resets),
