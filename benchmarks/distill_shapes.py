@@ -7,8 +7,8 @@ collects the actual context (o, a, o′, m) and the alternative (o, a, o′, f) 
 (``mjx_pih.deploy.collect``: z ~ prior, then z ~ the teacher's posterior; actions sampled by
 the NumPy runner). m is the privileged m from S's true hole by default; ``--motion camera``
 takes camera m from the wrist images, as the paper did, on the square scenes (CPSH, CPSH-L:
-the image detector knows the square hole only), the teacher's posteriors leaving out the
-moves whose features were missed. A fresh F/T encoder is trained on those
+the image detector knows the square hole only), the moves whose features were missed handled
+as deployment handles them for the teacher (``session.missed_m_for``). A fresh F/T encoder is trained on those
 buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks KL(teacher ‖ student)) and
 written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
 ``--episodes`` trials on training and on test holes, within ``--adapt-steps``, beside
@@ -30,7 +30,8 @@ benchmarks/results/archive/distill_shapes_cpu/:
 The settings chosen by measurement on CPSH (docs/decisions.md, "F/T distillation on the
 robot", "F/T tare before each episode" and "Two DAgger rounds of 1,000"), the runs of
 benchmarks/results/record/deployment/mp_force/ (each ``<shape>.json`` renamed
-``<shape>_seed<S>.json`` there; ``--seed S``; CPSH with ``--shapes CPSH``):
+``<shape>_seed<S>.json`` there; ``--seed S --deploy-seed 100+S``: test holes no setting was
+chosen on; each shape on its own ``--shapes``):
 
   python -m benchmarks.distill_shapes \\
       --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
