@@ -2,7 +2,9 @@
 
 Runs ``mjx-pih-deploy`` (the same code a user runs) on the export's training tasks and on
 fresh in-distribution test holes, then records both summaries (each episode's success and
-steps among them) with the run's header. CPU only: the robot side has no GPU.
+steps among them) with the run's header. CPU only: the robot side has no GPU. If the
+test-hole run fails, the training holes' run goes to ``<out>.partial.json`` (``partial``:
+true) and a record already at ``--out`` is left untouched.
 
   MUJOCO_GL=egl python -m benchmarks.deploy_sim EXPORT_DIR --episodes 20 --steps 150 \\
       --out benchmarks/results/deploy_sim.json
@@ -48,6 +50,22 @@ def result_of(args, argv, summaries) -> dict:
     }
 
 
+def partial_path(out: str) -> str:
+    """Where a run cut short keeps what it measured: beside ``out``, never over it."""
+    stem, ext = os.path.splitext(out)
+    return f"{stem}.partial{ext or '.json'}"
+
+
+def keep_partial(args, argv, summaries) -> None:
+    """The training holes' run of a run whose test-hole run failed, marked partial, in
+    ``partial_path(--out)``: a complete record at ``--out`` is left as it was."""
+    if summaries:
+        path = partial_path(args.out)
+        write_result(path, result_of(args, argv, summaries))
+        print(f"the test-hole run failed: the training holes' run is in {path}",
+              file=sys.stderr)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("export_dir")
@@ -85,12 +103,10 @@ def main(argv=None) -> int:
                               + (["--privileged-m"] if args.privileged_m else [])
                               + (["--allow-unsigned"] if args.allow_unsigned else []))
             except BaseException:
-                if summaries:  # the training tasks' run is kept, marked partial
-                    write_result(args.out, result_of(args, argv, summaries))
+                keep_partial(args, argv, summaries)
                 raise
             if rc != 0:
-                if summaries:
-                    write_result(args.out, result_of(args, argv, summaries))
+                keep_partial(args, argv, summaries)
                 return rc
             with open(path) as f:
                 summaries[which] = json.load(f)
@@ -99,6 +115,8 @@ def main(argv=None) -> int:
     print(f"{args.shape}: success within {args.steps} steps: train {rates['train']:.0%}, "
           f"test {rates['test']:.0%}")
     write_result(args.out, result)
+    if os.path.exists(partial_path(args.out)):  # an earlier cut run's, now superseded
+        os.remove(partial_path(args.out))
     return 0
 
 

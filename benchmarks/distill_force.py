@@ -159,7 +159,7 @@ def run(args) -> dict:
                "envs_per_task": config.envs_per_task(env_config.episode_length),
                "collection_prior_success": float(data.prior_success),
                "collection_posterior_success": float(data.posterior_success),
-               "known_m_fraction": float(jnp.mean(data.known)),  # 1 with privileged m
+               "known_m_fraction": float(jnp.mean(data.known)),  # both detections (1: privileged m)
                "collection_nonfinite_resets": int(data.nonfinite_resets),
                "final_loss": float(jnp.mean(metrics["loss"][-50:])),
                "final_mean_error": float(jnp.mean(metrics["mean_error"][-50:])),

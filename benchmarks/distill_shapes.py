@@ -35,10 +35,10 @@ chosen on; each shape on its own ``--shapes``):
 
   python -m benchmarks.distill_shapes \\
       --export benchmarks/results/record/exports/mp_paper_h100/seed0 \\
-      --shapes GPGH GPCS --samples 2000 --posterior-episodes 0 --dagger-samples 1000 1000 \\
+      --shapes GPGH --samples 2000 --posterior-episodes 0 --dagger-samples 1000 1000 \\
       --tasks 40 --steps 10000 --lr 1e-3 --lr-schedule cosine --ft-tare 10 \\
-      --episodes 100 --skip-baselines --export-dir runs/distill_shapes_tare_dagger \\
-      --out-dir runs/distill_shapes_tare_dagger
+      --episodes 100 --skip-baselines --seed 0 --deploy-seed 100 \\
+      --export-dir runs/distill_shapes_tare_dagger --out-dir runs/distill_shapes_tare_dagger
 
 ``--dagger-samples N1 N2 …`` adds one DAgger round per count: the latest encoder deploys on
 the same holes (``mjx_pih.deploy.collect.collect_adaptive``), its moves join the data, and a
@@ -182,8 +182,8 @@ def run(args) -> dict[str, dict]:
             trainer, params, jnp.asarray(distill_tasks, jnp.float32),
             jax.random.fold_in(key, 2), config)
         cpsh = write(cpsh_agent, "CPSH_mjx", {**source, "distill_data": "MJX env, CPSH"})
-        # the teacher's --samples on z ~ prior in MJX, untared f: no DAgger rounds, so
-        # fewer samples than the own encoder's total when there are rounds
+        # the teacher's --samples in MJX (prior, then posterior episodes), untared f: no
+        # DAgger rounds, so fewer samples than the own encoder's total when there are rounds
         cpsh_row = {"seconds": time.perf_counter() - t0, "samples": config.samples,
                     "ft_tare": 0,
                     "collection_prior_success": float(cpsh_data.prior_success),
@@ -253,7 +253,8 @@ def run(args) -> dict[str, dict]:
                "collection_prior_success": data.prior_success,
                "collection_posterior_success": data.posterior_success,
                "collection_safety_stops": data.safety_stops,
-               "known_m_fraction": float(data.known.mean()),  # 1 with privileged m
+               # moves whose m counts for the teacher (1: privileged m, or a camera-m teacher)
+               "known_m_fraction": float(data.known.mean()),
                "fit_tasks": fit_tasks or None,  # camera m: tasks of known m, per fit
                "dagger": dagger,  # one entry per round, in order
                "abs_force_torque_percentiles": {
@@ -337,6 +338,8 @@ def main(argv=None) -> int:
     check_at_least(parser, args, 1, "samples", "tasks", "steps", "meta_batch", "context_batch",
                    "episodes", "adapt_steps", "prior_episodes")
     check_at_least(parser, args, 0, "posterior_episodes", "dagger_samples", "ft_tare")
+    if args.deploy_seed is not None and args.deploy_seed < 0:
+        parser.error(f"--deploy-seed must be >= 0, got {args.deploy_seed}")
     # A DAgger round spreads its moves evenly over the holes (the teacher's collection is
     # checked by DistillConfig): refuse before any collection, not at round 2.
     for count in dagger_rounds(args.dagger_samples):

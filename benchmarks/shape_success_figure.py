@@ -109,6 +109,7 @@ class Skip(NamedTuple):
 
 
 NO_STEPS = "no per-episode steps"
+PARTIAL = "a partial run (its test-hole run failed)"
 
 
 def runs_of(path: str, record: dict) -> tuple[list[Run], list[Skip]]:
@@ -127,7 +128,9 @@ def runs_of(path: str, record: dict) -> tuple[list[Run], list[Skip]]:
     if isinstance(record.get("summaries"), dict):  # benchmarks.deploy_sim
         for which, summary in record["summaries"].items():
             agent, shape = _summary_agent(summary), summary.get("shape", "CPSH")
-            if agent is None:
+            if record.get("partial"):  # its test-hole run failed: the sets are not a pair
+                skipped.append(Skip(path, shape, which, agent, PARTIAL))
+            elif agent is None:
                 skipped.append(Skip(path, shape, which, None, f"motion "
                                     f"{summary.get('motion')!r} is a diagnosis, not an agent"))
             elif "per_episode" not in summary:

@@ -216,24 +216,40 @@ def test_op_runs_on_a_robot_of_any_sensors_through_the_cli(op_export):
     assert len(robots) == 1 and len(robots[0].moves) == 3
 
 
-def test_deploy_sim_keeps_the_training_run_when_the_test_run_crashes(op_export, tmp_path,
-                                                                     monkeypatch):
+@pytest.mark.parametrize("failure", ["raises", "returns 1"])
+def test_deploy_sim_keeps_the_training_run_beside_a_record_when_the_test_run_fails(
+        op_export, tmp_path, monkeypatch, failure):
+    """A failed test-hole run (an exception, or mjx-pih-deploy's exit status 1 after a
+    fault mid-episode) keeps the training holes' run, marked partial, beside --out; the
+    complete record already at --out is left as it was."""
     from benchmarks import deploy_sim
 
     real = deploy_sim.cli.main
 
-    def crash_on_test(argv):
+    def fail_on_test(argv):
         if argv[argv.index("--tasks") + 1] == "test":
-            raise RuntimeError("robot fault")
+            if failure == "raises":
+                raise RuntimeError("robot fault")
+            return 1
         return real(argv)
 
-    monkeypatch.setattr(deploy_sim.cli, "main", crash_on_test)
     out = tmp_path / "op.json"
-    with pytest.raises(RuntimeError, match="robot fault"):
-        deploy_sim.main([op_export, "--episodes", "2", "--steps", "3", "--out", str(out)])
-    record = json.loads(out.read_text())
+    out.write_text('{"complete": "record"}')
+    monkeypatch.setattr(deploy_sim.cli, "main", fail_on_test)
+    args = [op_export, "--episodes", "2", "--steps", "3", "--out", str(out)]
+    if failure == "raises":
+        with pytest.raises(RuntimeError, match="robot fault"):
+            deploy_sim.main(args)
+    else:
+        assert deploy_sim.main(args) == 1
+    assert json.loads(out.read_text()) == {"complete": "record"}
+    record = json.loads((tmp_path / "op.partial.json").read_text())
     assert record["partial"] is True and list(record["summaries"]) == ["train"]
     assert len(record["summaries"]["train"]["per_episode"]) == 2
+    monkeypatch.setattr(deploy_sim.cli, "main", real)  # a complete rerun supersedes it
+    assert deploy_sim.main(args) == 0
+    assert json.loads(out.read_text())["partial"] is False
+    assert not (tmp_path / "op.partial.json").exists()
 
 
 def test_deploy_sim_records_op_on_a_gear_shape_for_the_figure(op_export, tmp_path):

@@ -159,9 +159,10 @@ def camera_data(teacher, env_config):
 @pytest.mark.slow
 def test_a_camera_m_teacher_keeps_its_missed_moves_with_zero_terms(camera_data, env_config):
     """A teacher trained on camera m saw 0 terms for a missed move (deployment's "zero"):
-    collection marks every move known, where a privileged-m teacher's leaves some out."""
-    _, privileged_teacher = camera_data
-    assert not privileged_teacher.known.all()
+    collection marks every move known, where a privileged-m teacher's collection leaves
+    some out."""
+    _, privileged_teachers = camera_data
+    assert not privileged_teachers.known.all()
     camera_teacher = PearlPolicy.load(EXPORT)
     manifest = camera_teacher.manifest
     camera_teacher.manifest = {**manifest, "pearl_config": {**manifest["pearl_config"],
@@ -323,7 +324,7 @@ def test_per_shape_export_is_refused_by_a_robot_without_ft(distilled, capsys):
 
 
 @pytest.mark.parametrize("flag, value", [("--dagger-samples", "-1"), ("--ft-tare", "-1"),
-                                         ("--prior-episodes", "0")])
+                                         ("--prior-episodes", "0"), ("--deploy-seed", "-1")])
 def test_distill_shapes_refuses_bad_round_sizes(flag, value, capsys):
     """The benchmark's DAgger, tare and collection-split flags: a bad value exits 2 naming
     the flag, before any collection."""

@@ -161,3 +161,9 @@ def test_a_missing_file_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ssf.main([str(tmp_path / "nothing.json"), "--out-png", str(tmp_path / "f.png")])
     assert "no such file" in capsys.readouterr().err
+
+
+def test_a_partial_deploy_sim_run_is_skipped():
+    record = {**deploy_sim(), "partial": True}
+    runs, skipped = ssf.runs_of("p.json", record)
+    assert runs == [] and {s.reason for s in skipped} == {ssf.PARTIAL}

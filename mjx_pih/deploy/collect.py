@@ -305,7 +305,8 @@ def collect_adaptive(actor: PearlPolicy, robot, tasks, samples: int, trial_steps
     start pose and runs up to ``trial_steps`` moves in episodes of the export's length
     (back to the start between them) or until it inserts, as ``mjx-pih-deploy`` does. The
     actor adapts from its own context: f for a force export, the actual context's m
-    otherwise (a move of unknown camera m left out of it, as deployment does).
+    otherwise (a missed camera m as deployment handles it for this agent,
+    ``session.missed_m_for``).
 
     Args:
       actor: the acting export (a force export: the student; an m export: the teacher).

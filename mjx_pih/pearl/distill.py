@@ -275,8 +275,8 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
                      if config.motion_source == "camera" else jnp.ones(n, bool))
             out = (transition(state, action, nxt, motion_key), force_context(state, action, nxt),
                    known)
-            return auto_reset(first, nxt), (out, nxt.info["success"],
-                                            nxt.metrics["nonfinite_reset"])
+            blowup = nxt.metrics.get("nonfinite_reset", jnp.zeros_like(nxt.info["success"]))
+            return auto_reset(first, nxt), (out, nxt.info["success"], blowup)
 
         _, (out, success, blowups) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
 
