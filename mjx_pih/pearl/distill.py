@@ -51,7 +51,13 @@ from mjx_pih.pearl.force_context import (
 )
 from mjx_pih.pearl.networks import ContextEncoder, sample_action
 from mjx_pih.pearl.posterior import Gaussian, prior, product_of_gaussians, sample
-from mjx_pih.pearl.rollout import MOTION_KEYS, auto_reset, reset_batch, transition
+from mjx_pih.pearl.rollout import (
+    MOTION_KEYS,
+    auto_reset,
+    nonfinite_reset,
+    reset_batch,
+    transition,
+)
 
 PAPER_SAMPLES = 16_000  # real-robot samples per configuration in the paper (§V-C)
 
@@ -275,8 +281,7 @@ def collect(trainer, params, tasks: jax.Array, key: jax.Array,
                      if config.motion_source == "camera" else jnp.ones(n, bool))
             out = (transition(state, action, nxt, motion_key), force_context(state, action, nxt),
                    known)
-            blowup = nxt.metrics.get("nonfinite_reset", jnp.zeros_like(nxt.info["success"]))
-            return auto_reset(first, nxt), (out, nxt.info["success"], blowup)
+            return auto_reset(first, nxt), (out, nxt.info["success"], nonfinite_reset(nxt))
 
         _, (out, success, blowups) = jax.lax.scan(body, first, jax.random.split(k_scan, steps))
 

@@ -38,6 +38,12 @@ def transition(state, action, next_state, motion_key: str) -> Transition:
                       done=next_state.info["success"])
 
 
+def nonfinite_reset(state) -> jax.Array:
+    """Whether each env's last step restarted after a physics blow-up (the env's
+    ``nonfinite_reset`` metric; 0 for an env without one)."""
+    return state.metrics.get("nonfinite_reset", jnp.zeros_like(state.info["success"]))
+
+
 def reset_batch(env, key: jax.Array, tasks: jax.Array):
     return jax.vmap(env.reset_task)(jax.random.split(key, tasks.shape[0]), tasks)
 
@@ -47,16 +53,14 @@ def policy_rollout(env, policy, first, z, keys: jax.Array, motion_key: str,
     """One step per key of every env acting on its own fixed z with actions sampled from
     ``policy(obs · obs_scale, z) -> (mean, log_std)``, auto-resetting to ``first``.
     ``constrain`` is applied to every stepped state (a sharding constraint). Returns the
-    transitions, the success flags and the physics blow-up restarts (the env's
-    ``nonfinite_reset`` metric; 0 for an env without one), leaves (steps, envs, ...)."""
+    transitions, the success flags and the physics blow-up restarts (``nonfinite_reset``),
+    leaves (steps, envs, ...)."""
     def body(state, k):
         mean, log_std = policy(state.obs * obs_scale, z)
         action, _ = sample_action(k, mean, log_std)
         nxt = constrain(jax.vmap(env.step)(state, action))
-        success = nxt.info["success"]
-        blowup = nxt.metrics.get("nonfinite_reset", jnp.zeros_like(success))
-        return auto_reset(first, nxt), (transition(state, action, nxt, motion_key), success,
-                                        blowup)
+        return auto_reset(first, nxt), (transition(state, action, nxt, motion_key),
+                                        nxt.info["success"], nonfinite_reset(nxt))
 
     _, out = jax.lax.scan(body, first, keys)
     return out
