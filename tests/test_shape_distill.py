@@ -326,8 +326,8 @@ def test_per_shape_export_is_refused_by_a_robot_without_ft(distilled, capsys):
 @pytest.mark.parametrize("flag, value", [("--dagger-samples", "-1"), ("--ft-tare", "-1"),
                                          ("--prior-episodes", "0"), ("--deploy-seed", "-1")])
 def test_distill_shapes_refuses_bad_round_sizes(flag, value, capsys):
-    """The benchmark's DAgger, tare and collection-split flags: a bad value exits 2 naming
-    the flag, before any collection."""
+    """The benchmark's DAgger, tare, collection-split and deploy-seed flags: a bad value
+    exits 2 naming the flag, before any collection."""
     from benchmarks import distill_shapes
 
     with pytest.raises(SystemExit) as exit_:
