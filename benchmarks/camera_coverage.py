@@ -11,7 +11,7 @@ pair of mounts used together (seen if either camera sees both directions).
 Deployed privileged-m agents saw the features on under a fifth of their moves; this map says
 where the peg hides the hole, and whether another mount or a second camera would help.
 
-  MUJOCO_GL=egl python -m benchmarks.camera_coverage \\
+  python -m benchmarks.camera_coverage \\
       --out benchmarks/results/record/deployment/camera_coverage.json --plot benchmarks/results/record/deployment/camera_coverage.png
 """
 

@@ -6,7 +6,7 @@ steps among them) with the run's header. CPU only: the robot side has no GPU. If
 test-hole run fails, the training holes' run goes to ``<out>.partial.json`` (``partial``:
 true) and a record already at ``--out`` is left untouched.
 
-  MUJOCO_GL=egl python -m benchmarks.deploy_sim EXPORT_DIR --episodes 20 --steps 150 \\
+  python -m benchmarks.deploy_sim EXPORT_DIR --episodes 20 --steps 150 \\
       --out benchmarks/results/deploy_sim.json
 
 ``--shape CPSH-L`` runs the same on the second square scene (``mjx_pih.deploy.shapes``).

@@ -10,7 +10,7 @@ clearance, plus what soft contacts let a peg slide in by compliance. Also the cl
 cost of one move per shape (this CPU, one core), and a PNG of the three shapes (the peg from
 below, the hole from above, the peg above its hole) rendered offscreen.
 
-  MUJOCO_GL=egl python -m benchmarks.peg_shapes \\
+  python -m benchmarks.peg_shapes \\
       --out benchmarks/results/record/deployment/peg_shapes.json \\
       --plot benchmarks/results/record/deployment/peg_shapes.png
 """
@@ -22,9 +22,6 @@ import math
 import os
 import sys
 import time
-
-if not os.environ.get("DISPLAY"):  # offscreen rendering (mujoco reads it when imported)
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 

@@ -285,14 +285,16 @@ def test_trial_counts_steps_and_updates(exported, robot):
 
 
 def test_deploy_cli_runs_without_jax(exported, tmp_path):
+    # also headless with no MUJOCO_GL: the deploy package picks offscreen EGL itself
     out = tmp_path / "deploy.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
     code = ("import sys; from mjx_pih.deploy.cli import main\n"
             f"rc = main([{exported!r}, '--episodes', '2', '--steps', '6', '--quiet', "
             f"'--out', {str(out)!r}])\n"
             "print('JAXFREE', not any(m == 'jax' or m.startswith(('jax.', 'flax', 'optax')) "
             "for m in sys.modules), rc)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+                          timeout=300, check=False, env=env)
     assert "JAXFREE True 0" in proc.stdout, proc.stdout + proc.stderr
     summary = json.loads(out.read_text())
     assert summary["episodes"] == 2 and len(summary["per_episode"]) == 2

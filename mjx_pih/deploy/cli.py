@@ -1,6 +1,6 @@
 """mjx-pih-deploy: run an exported agent on a robot (by default the simulated one).
 
-  MUJOCO_GL=egl mjx-pih-deploy runs/mp/export --tasks test --episodes 20 --steps 150
+  mjx-pih-deploy runs/mp/export --tasks test --episodes 20 --steps 150
 
 Each episode is one adaptation trial on one hole (``train``: the export's training tasks in
 turn; ``test``: fresh uniform draws within ±δ). The default robot is ``SimRobot``, classic
@@ -29,7 +29,7 @@ and must be, ``trajectory``); the simulated robot is then made without a camera:
 ``--ood-radius-mm`` from the estimated hole in random directions, for ``--steps`` cumulative
 steps (default: the ascent's step budget):
 
-  MUJOCO_GL=egl mjx-pih-deploy runs/mp/export --ood --ood-radius-mm 20 --episodes 10
+  mjx-pih-deploy runs/mp/export --ood --ood-radius-mm 20 --episodes 10
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ or another of the paper's peg / hole shapes (``mjx_pih.deploy.shapes``).
 It implements ``robot.Robot``: forward kinematics (joint positions), a move by Δ (horizontal
 then vertical phase, each servoing to measured pose + Δ for the env's substeps, as
 ``PegInHoleEnv.step``), the wrist F/T (noisy, biased per episode) and a rendered eye-in-hand
-image (``mujoco.Renderer``; set ``MUJOCO_GL=egl`` on machines without a display). Each
+image (``mujoco.Renderer``; offscreen by EGL without a display, as ``mjx_pih`` sets). Each
 ``reset`` draws a new camera (focal length, mounting offset and rotation jitter from
 ``CameraConfig``), never told to the runner. The hole's true offset is used only by
 ``success`` and ``true_projection`` (scoring and tests), never by the camera-m path.
@@ -15,11 +15,6 @@ Needs mujoco (and the runner needs numpy); not jax.
 from __future__ import annotations
 
 import math
-import os
-
-# Offscreen rendering on machines without a display (mujoco reads this when first imported).
-if not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
 import numpy as np
