@@ -58,11 +58,6 @@ import sys
 import tempfile
 import time
 
-# The teacher's privileged-m row renders (its detector still runs): offscreen GL must be
-# chosen before mujoco is first imported (by the MJX env below), as sim_robot does.
-if not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,6 +77,7 @@ from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import export_params, load_export
 from mjx_pih.pearl.distill import (
+    TEACHER_DRAWS,
     DistillConfig,
     distill,
     init_student,
@@ -160,7 +156,8 @@ def run(args) -> dict[str, dict]:
                            learning_rate=args.lr, lr_schedule=args.lr_schedule,
                            prior_episodes=args.prior_episodes,
                            posterior_episodes=args.posterior_episodes,
-                           motion_source=args.motion)  # the MJX baseline's m alike
+                           motion_source=args.motion,  # the MJX baseline's m alike
+                           teacher_draws=args.teacher_draws)
     config.envs_per_task(env_config.episode_length)  # a whole number of runs, before any work
     key = jax.random.PRNGKey(args.seed)
     source = {"source_export": os.path.abspath(args.export), "distill_samples": args.samples,
@@ -321,6 +318,9 @@ def main(argv=None) -> int:
     parser.add_argument("--motion", choices=sorted(MOTION_NOTES), default="privileged",
                         help="the actual context's m: the shape's true hole, or camera m from "
                              "the wrist images (square shapes only)")
+    parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS), default="any",
+                        help="camera m: the teacher's context from all moves, unknown m left "
+                             "out (any), or from the moves of known m (known)")
     parser.add_argument("--ft-tare", type=int, default=0, metavar="N",
                         help="tare the F/T on N readings at the start pose before each episode, "
                              "in the collection and in every deployment (0: no tare)")

@@ -292,7 +292,7 @@ def test_force_scale_brings_the_servo_push_to_one():
     ({"samples": 0}, "samples"), ({"posterior_episodes": -1}, "posterior_episodes"),
     ({"meta_batch": 11}, "meta_batch"), ({"learning_rate": 0.0}, "learning_rate"),
     ({"motion_source": "lidar"}, "motion_source"), ({"steps": 1.5}, "steps"),
-    ({"lr_schedule": "step"}, "lr_schedule"),
+    ({"lr_schedule": "step"}, "lr_schedule"), ({"teacher_draws": "all"}, "teacher_draws"),
 ])
 def test_config_rejects_bad_fields(fields, match):
     with pytest.raises(ValueError, match=match):
@@ -360,6 +360,60 @@ def test_collection_checks_the_task_count():
     with pytest.raises(ValueError, match="num_tasks=3"):
         distill(trainer, trainer.init(jax.random.PRNGKey(0)).params, tasks,
                 jax.random.PRNGKey(1), config)
+
+
+def test_flagged_draws_are_distinct_flagged_filled_entries():
+    """``sample_flagged`` draws each task's flagged entries of the filled part without
+    repeats; where a task has fewer than n, the mask says which draws count."""
+    values = jnp.arange(12.0).reshape(2, 6)
+    partial = buffers.TaskBuffers(values, jnp.array(5), jnp.array(5))  # entry 5 not filled
+    flags = jnp.array([[True, False, True, True, False, True],
+                       [False, False, False, False, True, True]])
+    for seed in range(5):
+        data, mask = buffers.sample_flagged(partial, flags, jax.random.PRNGKey(seed),
+                                            jnp.array([0, 1]), 4)
+        assert data.shape == mask.shape == (2, 4)
+        np.testing.assert_array_equal(np.asarray(mask), [[1, 1, 1, 0], [1, 0, 0, 0]])
+        assert sorted(np.asarray(data[0])[:3].tolist()) == [0.0, 2.0, 3.0]
+        assert float(data[1, 0]) == 10.0
+    full, _ = buffers.sample_flagged(buffers.filled(values), jnp.ones((2, 6), bool),
+                                     jax.random.PRNGKey(0), jnp.array([1]), 9)
+    assert sorted(np.asarray(full[0]).tolist()) == list(range(6, 12))  # n capped, all once
+
+
+def test_known_draws_give_the_teacher_the_product_over_every_known_move():
+    """teacher_draws='known': a task with no more known moves than context_batch gets the
+    teacher's posterior over exactly those moves (its std, hand-computed from the encoder
+    outputs), and the unknown moves' m does not change the trained encoder by a bit; with
+    'any' fewer known moves enter, so the teacher is broader."""
+    encoder = ContextEncoder(latent_size=2, hidden=(16,))
+    teacher = encoder.init(jax.random.PRNGKey(40), jnp.zeros((1, 2 * OBS + ACT + 1)))
+    student = init_student(jax.random.PRNGKey(41), encoder, OBS, ACT)
+    actual, alternative = synthetic(jax.random.PRNGKey(42), [-1.0, 1.0], 64)
+    known = np.zeros((2, 64), bool)
+    known[0, [1, 5, 9, 40]] = True
+    known[1, [0, 2, 3, 4, 7, 60]] = True
+    config = DistillConfig(num_tasks=2, meta_batch=2, context_batch=16, steps=3,
+                           learning_rate=1e-3, teacher_draws="known")
+    key, alt = jax.random.PRNGKey(43), buffers.filled(alternative)
+
+    def trained(junk, draws=config):
+        poisoned = buffers.filled(actual._replace(
+            motion=jnp.where(jnp.asarray(known), actual.motion, junk)))
+        return make_train_student(encoder, draws, teacher_of, student_of)(
+            key, teacher, student, poisoned, alt, known_buffer(known, poisoned))
+
+    (params_a, metrics), (params_b, _) = trained(5.0), trained(-5.0)
+    for x, y in zip(jax.tree.leaves(params_a), jax.tree.leaves(params_b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    stds = []
+    for task in range(2):
+        moves = jax.tree.map(lambda d, t=task: d[t, np.flatnonzero(known[t])], actual)
+        _, var = encoder.apply(teacher, teacher_of(moves))
+        stds.append(np.sqrt(1.0 / np.sum(1.0 / np.asarray(var), axis=0)))
+    np.testing.assert_allclose(np.asarray(metrics["teacher_std"]), np.mean(stds), rtol=1e-5)
+    _, any_metrics = trained(5.0, dataclasses.replace(config, teacher_draws="any"))
+    assert np.mean(any_metrics["teacher_std"]) > np.mean(metrics["teacher_std"])
 
 
 def test_the_two_contexts_are_drawn_independently(monkeypatch):

@@ -53,6 +53,20 @@ def sample(buffers: TaskBuffers, key: jax.Array, task_ids: jax.Array, n: int) ->
     return jax.tree.map(lambda d: d[task_ids[:, None], idx], buffers.data)
 
 
+def sample_flagged(buffers: TaskBuffers, flags: jax.Array, key: jax.Array,
+                   task_ids: jax.Array, n: int) -> tuple[Any, jax.Array]:
+    """Up to ``n`` distinct uniform draws from the filled entries whose ``flags`` (tasks,
+    capacity) are set, per task of ``task_ids``: (data with leaves (len(task_ids), n', ...),
+    mask (len(task_ids), n') of the entries drawn), n' = min(n, capacity); a task with fewer
+    flagged entries than n' has its mask's tail unset."""
+    n = min(n, capacity(buffers))
+    ok = flags[task_ids] & (jnp.arange(flags.shape[1]) < buffers.size)
+    order = jnp.where(ok, jax.random.uniform(key, ok.shape), 2.0)  # unflagged sort last
+    idx = jnp.argsort(order, axis=1)[:, :n]
+    mask = jnp.arange(n) < jnp.sum(ok, axis=1, keepdims=True)
+    return jax.tree.map(lambda d: d[task_ids[:, None], idx], buffers.data), mask
+
+
 def sample_window(buffers: TaskBuffers, key: jax.Array, task_ids: jax.Array,
                   window: int) -> Any:
     """One aligned run of ``window`` consecutive entries per task (entries

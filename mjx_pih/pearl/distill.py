@@ -63,6 +63,7 @@ PAPER_SAMPLES = 16_000  # real-robot samples per configuration in the paper (§V
 
 
 LR_SCHEDULES = ("constant", "cosine")
+TEACHER_DRAWS = ("any", "known")  # DistillConfig.teacher_draws
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +93,11 @@ class DistillConfig:
     """Clip the gradient to this global norm before Adam; 0: no clipping."""
     motion_source: str = "privileged"
     """Which m is the actual context: 'privileged' (sim) or 'camera' (as on the robot)."""
+    teacher_draws: str = "any"
+    """Where m can be unknown (camera m, a feature missed): 'any' draws the teacher's
+    ``context_batch`` from all the task's moves and leaves the unknown out (fewer remain);
+    'known' draws up to ``context_batch`` distinct moves among those of known m (the buffer a
+    robot holds of measured m)."""
 
     def __post_init__(self):
         for name in ("samples", "num_tasks", "prior_episodes", "context_batch", "meta_batch",
@@ -114,6 +120,9 @@ class DistillConfig:
         if not self.max_grad_norm >= 0:
             raise ValueError("DistillConfig.max_grad_norm must be >= 0 (0: no clipping), got "
                              f"{self.max_grad_norm!r}")
+        if self.teacher_draws not in TEACHER_DRAWS:
+            raise ValueError(f"DistillConfig.teacher_draws must be one of {TEACHER_DRAWS}, got "
+                             f"{self.teacher_draws!r}")
         if self.motion_source not in MOTION_KEYS:
             raise ValueError(f"DistillConfig.motion_source must be one of {tuple(MOTION_KEYS)}, "
                              f"got {self.motion_source!r}")
@@ -207,11 +216,16 @@ def make_train_student(encoder: ContextEncoder, config: DistillConfig, teacher_f
             k_tasks, k_actual, k_alt = jax.random.split(k, 3)
             ids = jax.random.permutation(k_tasks, num_tasks)[: config.meta_batch]
             # Independent draws: the two posteriors see different transitions of the task.
-            t = buffers.sample(actual, k_actual, ids, config.context_batch)
+            by_flags = actual_known is not None and config.teacher_draws == "known"
+            if by_flags:
+                t, known = buffers.sample_flagged(actual, actual_known.data, k_actual, ids,
+                                                  config.context_batch)
+            else:
+                t = buffers.sample(actual, k_actual, ids, config.context_batch)
             c = buffers.sample(alternative, k_alt, ids, config.context_batch)
-            # the same key and size: the flags of the very transitions drawn into t
-            known = (None if actual_known is None else
-                     buffers.sample(actual_known, k_actual, ids, config.context_batch))
+            if not by_flags:  # the same key and size: the flags of the very draws in t
+                known = (None if actual_known is None else
+                         buffers.sample(actual_known, k_actual, ids, config.context_batch))
             (loss, metrics), grads = loss_and_grad(params, teacher_params, encoder,
                                                    teacher_features(t), student_features(c),
                                                    known)
