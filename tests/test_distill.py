@@ -208,7 +208,7 @@ def test_distilled_encoder_reproduces_the_teachers_posterior_on_a_synthetic_task
 
 
 def test_training_draws_each_transitions_own_flag():
-    """The jitted training masks exactly the drawn transitions of unknown m: what those
+    """teacher_draws='any': the jitted training masks exactly the drawn transitions of unknown m: what those
     hold for m does not change the trained encoder by a bit (two different junk values),
     while flags shifted by one entry let the junk in; all-true flags train as no flags (to
     rounding: the masked product is another XLA program)."""
@@ -219,7 +219,7 @@ def test_training_draws_each_transitions_own_flag():
     known = np.array(jax.random.bernoulli(jax.random.PRNGKey(23), 0.5, (2, 64)))
     known[:, 0] = True
     config = DistillConfig(num_tasks=2, meta_batch=2, context_batch=16, steps=30,
-                           learning_rate=1e-3)
+                           learning_rate=1e-3, teacher_draws="any")
     train = make_train_student(encoder, config, teacher_of, student_of)
     key, alt = jax.random.PRNGKey(24), buffers.filled(alternative)
 
@@ -435,7 +435,7 @@ def test_the_two_contexts_are_drawn_independently(monkeypatch):
     student = init_student(jax.random.PRNGKey(31), encoder, OBS, ACT)
     actual, alternative = synthetic(jax.random.PRNGKey(32), [-1.0, 1.0], 16)
     config = DistillConfig(num_tasks=2, meta_batch=2, context_batch=4, steps=2,
-                           learning_rate=1e-3)
+                           learning_rate=1e-3, teacher_draws="any")
     train = make_train_student(encoder, config, teacher_of, student_of)
     clean = buffers.filled(actual)
     train(jax.random.PRNGKey(33), teacher, student, clean, buffers.filled(alternative),
