@@ -128,6 +128,23 @@ def load_run_configs(run_dir: str) -> tuple[PearlConfig, EnvConfig]:
         raise ValueError(f"{path} holds an invalid config: {err}") from None
 
 
+PROVENANCE = ("device", "jax", "commit", "command")  # of the training, in every export
+
+
+def run_provenance(run_dir: str) -> dict:
+    """The training's device, jax version, commit and command from the run's ``result.json``
+    (written at each evaluation), as ``mjx-pih-train --export`` records them; {} for a run
+    that has none yet (stopped before its first evaluation)."""
+    try:
+        with open(os.path.join(run_dir, "result.json"), encoding="utf-8") as f:
+            result = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return {}
+    if not isinstance(result, dict):
+        return {}
+    return {k: result[k] for k in PROVENANCE if isinstance(result.get(k), str)}
+
+
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,
                best: bool = False, overwrite: bool = True, instance: int | None = None):
     """Checkpoint of a training run → export directory.
@@ -154,7 +171,7 @@ def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | N
                               instance=instance)
     train_tasks = pearl.training_tasks(env_config)
     return export_params(state.params, pearl, env_config, out_dir, sensor,
-                         extra={"run_dir": os.path.abspath(run_dir),
+                         extra={**run_provenance(run_dir), "run_dir": os.path.abspath(run_dir),
                                 "checkpoint": "best" if best else "latest",
                                 **({} if instance is None else {"instance": instance}),
                                 "grad_steps": int(state.grad_steps)},

@@ -73,6 +73,10 @@ def test_a_run_writes_its_result_and_exports_each_seeds_best(tmp_path, capsys):
     assert "batch run of 2 instances" in capsys.readouterr().err
     assert export_main(["--run-dir", str(run_dir), "--out", str(tmp_path / "x"), "--best",
                         "--instance", "1"]) == 0
+    with open(tmp_path / "x" / MANIFEST_FILE) as f:  # the training's provenance, as --export's
+        exported = json.load(f)
+    assert {k: exported[k] for k in ("device", "jax", "commit", "command")} == {
+        k: result[k] for k in ("device", "jax", "commit", "command")}
     with np.load(tmp_path / "x" / PARAMS_FILE) as a, np.load(export / "seed1" / PARAMS_FILE) as b:
         assert sorted(a.files) == sorted(b.files)
         for name in a.files:
@@ -107,3 +111,20 @@ def test_an_export_of_a_context_free_agent_is_refused_before_training(tmp_path, 
     with pytest.raises(SystemExit):
         parse_args(["--set", "use_context=false", "--export", str(tmp_path / "e")])
     assert "use_context=false" in capsys.readouterr().err
+
+
+def test_an_export_of_a_run_carries_the_trainings_provenance(tmp_path):
+    """mjx-pih-export copies the training's device, jax, commit and command from the run's
+    result.json (what mjx-pih-train --export records); a run without one gives none, and
+    fields of the wrong type are not copied."""
+    from mjx_pih.export import run_provenance
+
+    assert run_provenance(str(tmp_path)) == {}
+    header = {"device": "NVIDIA H200", "jax": "0.11.2", "commit": "abc1234",
+              "command": "mjx-pih-train --preset paper"}
+    (tmp_path / "result.json").write_text(json.dumps({**header, "seeds": 3}))
+    assert run_provenance(str(tmp_path)) == header
+    (tmp_path / "result.json").write_text(json.dumps({**header, "device": None}))
+    assert "device" not in run_provenance(str(tmp_path))
+    (tmp_path / "result.json").write_text("[1, 2")
+    assert run_provenance(str(tmp_path)) == {}

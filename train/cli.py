@@ -313,7 +313,7 @@ def _export(args, config, env, train_tasks, run, final, header) -> None:
     import jax
     import numpy as np
 
-    from mjx_pih.export import export_params
+    from mjx_pih.export import PROVENANCE, export_params
 
     best = args.export_snapshot == "best"
     chosen = final.best.params if best else run.state.params
@@ -332,7 +332,7 @@ def _export(args, config, env, train_tasks, run, final, header) -> None:
                       extra={"checkpoint": args.export_snapshot, **scores,
                              "run_dir": os.path.abspath(args.run_dir),
                              **({"instance": i} if batched else {}),
-                             **{k: header[k] for k in ("device", "jax", "commit", "command")}},
+                             **{k: header[k] for k in PROVENANCE}},
                       train_tasks=train_tasks, overwrite=False)
 
 
