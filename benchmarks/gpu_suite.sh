@@ -5,10 +5,10 @@
 #
 # Stages:
 #   learner      MP × 3 seeds at the paper preset (mjx-pih-train), alone (its wall clock is a
-#                result), with per-seed exports of the best snapshots. MAX_TRAIN_S 330 gave 57
-#                iterations in 456 s on an H200 (48 s compile, 335 s training, the rest
-#                evaluation) before the preset's concurrent collection; with it, 60 iterations
-#                train in 306 s on an H100.
+#                result), with per-seed exports of the best snapshots. On an H200: 57 s
+#                compile, 60 iterations in 261 s of training, 157 s of periodic and 154 s of
+#                final evaluation: over one 10-minute call, so run it again with RESUME=1 on
+#                the warm machine (the record's run did; its checkpoints are in /tmp).
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
