@@ -64,6 +64,7 @@ from mjx_pih.export import export_params, load_export
 from mjx_pih.pearl import buffers
 from mjx_pih.pearl.adaptation import MODES, adapt
 from mjx_pih.pearl.distill import (
+    TEACHER_DRAWS,
     DistillConfig,
     collect,
     init_student,
@@ -103,7 +104,8 @@ def run(args) -> dict:
                  "test": tasks_lib.test_tasks(env_config, args.eval_tasks, pearl.seed)}
     base = DistillConfig(num_tasks=args.tasks, meta_batch=min(args.tasks, args.meta_batch),
                          context_batch=args.context_batch, steps=args.steps,
-                         learning_rate=args.lr, motion_source=args.motion_source)
+                         learning_rate=args.lr, motion_source=args.motion_source,
+                         teacher_draws=args.teacher_draws)
     configs = [dataclasses.replace(base, samples=b) for b in args.budgets]
     for config in configs:
         config.envs_per_task(env_config.episode_length)  # every budget fits, before any run
@@ -234,6 +236,10 @@ def main(argv=None) -> int:
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--motion-source", default="privileged",
                         choices=("privileged", "camera"), help="m of the actual context")
+    parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS),
+                        default=DistillConfig.teacher_draws,
+                        help="camera m: the teacher's context from the moves of known m "
+                             "(known), or from all moves with the unknown left out (any)")
     parser.add_argument("--eval-tasks", type=int, default=16,
                         help="training and test holes evaluated on (each)")
     parser.add_argument("--trials", type=int, default=4, help="adaptation trials per hole")

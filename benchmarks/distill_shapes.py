@@ -72,6 +72,7 @@ from mjx_pih.deploy.collect import (
     tasks_with_known_m,
 )
 from mjx_pih.deploy.runner import PearlPolicy
+from mjx_pih.deploy.session import missed_m_for
 from mjx_pih.deploy.shapes import SHAPES, SQUARE
 from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env import PegInHoleEnv
@@ -199,7 +200,9 @@ def run(args) -> dict[str, dict]:
             data, kept = tasks_with_known_m(data)
             fit_tasks.append(len(kept))
         actual, alternative = robot_buffers(data.actual, data.alternative)
-        known = known_buffer(data.known, actual) if camera else None
+        # a camera-m teacher counts every move (0 terms where missed): no flags to draw by
+        skips = camera and missed_m_for(teacher.manifest) == "skip"
+        known = known_buffer(data.known, actual) if skips else None
         tasks = len(data.known)
         fit_config = dataclasses.replace(config, num_tasks=tasks,
                                          meta_batch=min(config.meta_batch, tasks))

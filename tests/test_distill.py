@@ -379,6 +379,8 @@ def test_flagged_draws_are_distinct_flagged_filled_entries():
     full, _ = buffers.sample_flagged(buffers.filled(values), jnp.ones((2, 6), bool),
                                      jax.random.PRNGKey(0), jnp.array([1]), 9)
     assert sorted(np.asarray(full[0]).tolist()) == list(range(6, 12))  # n capped, all once
+    with pytest.raises(ValueError, match="flags of shape"):
+        buffers.sample_flagged(partial, flags[:, :5], jax.random.PRNGKey(0), jnp.array([0]), 2)
 
 
 def test_known_draws_give_the_teacher_the_product_over_every_known_move():
@@ -442,6 +444,21 @@ def test_the_two_contexts_are_drawn_independently(monkeypatch):
           known_buffer(np.ones((2, 16), bool), clean))
     assert len(drawn) == 3  # traced once: actual, alternative, known
     assert drawn[0] is not drawn[1] and drawn[2] is drawn[0]
+    # teacher_draws='known': the actual context and its flags under one key, the
+    # alternative under its own
+    drawn.clear()
+    flagged = distill.buffers.sample_flagged
+
+    def spy_flagged(buffer, flags, key, *args, **kwargs):
+        drawn.append(key)
+        return flagged(buffer, flags, key, *args, **kwargs)
+
+    monkeypatch.setattr(distill.buffers, "sample_flagged", spy_flagged)
+    train = make_train_student(encoder, dataclasses.replace(config, teacher_draws="known"),
+                               teacher_of, student_of)
+    train(jax.random.PRNGKey(33), teacher, student, clean, buffers.filled(alternative),
+          known_buffer(np.ones((2, 16), bool), clean))
+    assert len(drawn) == 2 and drawn[0] is not drawn[1]
 
 
 @pytest.mark.slow

@@ -59,6 +59,10 @@ def sample_flagged(buffers: TaskBuffers, flags: jax.Array, key: jax.Array,
     capacity) are set, per task of ``task_ids``: (data with leaves (len(task_ids), n', ...),
     mask (len(task_ids), n') of the entries drawn), n' = min(n, capacity); a task with fewer
     flagged entries than n' has its mask's tail unset."""
+    shape = jax.tree.leaves(buffers.data)[0].shape[:2]
+    if flags.shape != shape:
+        raise ValueError(f"flags of shape {flags.shape}, the buffers hold (tasks, capacity) "
+                         f"{shape}")
     n = min(n, capacity(buffers))
     ok = flags[task_ids] & (jnp.arange(flags.shape[1]) < buffers.size)
     order = jnp.where(ok, jax.random.uniform(key, ok.shape), 2.0)  # unflagged sort last
