@@ -5,10 +5,11 @@
 #
 # Stages:
 #   learner      MP × 3 seeds at the paper preset (mjx-pih-train), alone (its wall clock is a
-#                result), with per-seed exports of the best snapshots. On an H200: 57 s
+#                result), with per-seed exports of the best snapshots. On an H200: 54–57 s
 #                compile, 60 iterations in 261 s of training, 157 s of periodic and 154 s of
 #                final evaluation: over one 10-minute call, so run it again with RESUME=1 on
-#                the warm machine (the record's run did; its checkpoints are in /tmp).
+#                the warm machine (its checkpoints are in RUNS), as the record's run was
+#                resumed (by the same mjx-pih-train command with --resume).
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
 #   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
