@@ -238,8 +238,8 @@ def main(argv=None) -> int:
                         choices=("privileged", "camera"), help="m of the actual context")
     parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS),
                         default=DistillConfig.teacher_draws,
-                        help="camera m: the teacher's context from the moves of known m "
-                             "(known), or from all moves with the unknown left out (any)")
+                        help="camera m: the teacher's context from all moves with the "
+                             "unknown left out (any), or from the moves of known m (known)")
     parser.add_argument("--eval-tasks", type=int, default=16,
                         help="training and test holes evaluated on (each)")
     parser.add_argument("--trials", type=int, default=4, help="adaptation trials per hole")

@@ -323,8 +323,8 @@ def main(argv=None) -> int:
                              "the wrist images (square shapes only)")
     parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS),
                         default=DistillConfig.teacher_draws,
-                        help="camera m: the teacher's context from the moves of known m "
-                             "(known), or from all moves with the unknown left out (any)")
+                        help="camera m: the teacher's context from all moves with the "
+                             "unknown left out (any), or from the moves of known m (known)")
     parser.add_argument("--ft-tare", type=int, default=0, metavar="N",
                         help="tare the F/T on N readings at the start pose before each episode, "
                              "in the collection and in every deployment (0: no tare)")

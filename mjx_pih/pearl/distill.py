@@ -93,11 +93,11 @@ class DistillConfig:
     """Clip the gradient to this global norm before Adam; 0: no clipping."""
     motion_source: str = "privileged"
     """Which m is the actual context: 'privileged' (sim) or 'camera' (as on the robot)."""
-    teacher_draws: str = "known"
-    """Where m can be unknown (camera m, a feature missed): 'known' draws up to
-    ``context_batch`` distinct moves among those of known m (the buffer a robot holds of
-    measured m); 'any' draws from all the task's moves and leaves the unknown out (fewer
-    remain, a broader teacher). docs/decisions.md, "F/T distillation's teacher draws"."""
+    teacher_draws: str = "any"
+    """Where m can be unknown (camera m, a feature missed): 'any' draws ``context_batch`` from
+    all the task's moves and leaves the unknown out (fewer remain, a broader teacher); 'known'
+    draws up to ``context_batch`` distinct moves among those of known m (sharper, but one
+    seed in three collapsed: docs/decisions.md, "F/T distillation's teacher draws")."""
 
     def __post_init__(self):
         for name in ("samples", "num_tasks", "prior_episodes", "context_batch", "meta_batch",
