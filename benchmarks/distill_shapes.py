@@ -192,9 +192,10 @@ def run(args) -> dict[str, dict]:
               f"{cpsh_row['final_loss']:.2f} ({cpsh_row['seconds']:.0f} s)", flush=True)
     teacher = PearlPolicy.load(args.export)
 
-    def fit(data, key, fit_tasks: list):
+    def fit(data, key, fit_tasks: list, label: str):
         """A fresh encoder on all the data so far; with camera m on the tasks that give the
         teacher a posterior (their count appended to ``fit_tasks``)."""
+        t0 = time.perf_counter()
         camera = args.motion == "camera"
         if camera:
             data, kept = tasks_with_known_m(data)
@@ -206,7 +207,14 @@ def run(args) -> dict[str, dict]:
         tasks = len(data.known)
         fit_config = dataclasses.replace(config, num_tasks=tasks,
                                          meta_batch=min(config.meta_batch, tasks))
-        return train_from_buffers(trainer, params, actual, alternative, key, fit_config, known)
+        print(f"{label}: training a fresh F/T encoder, {config.steps:,} steps on "
+              f"{data.known.size:,} moves of {tasks} holes ...", flush=True)
+        agent, metrics = train_from_buffers(trainer, params, actual, alternative, key,
+                                            fit_config, known)
+        loss = np.asarray(metrics["loss"])
+        print(f"{label}: loss {loss[:50].mean():.2f} → {loss[-50:].mean():.2f} "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        return agent, metrics
 
     rounds = dagger_rounds(args.dagger_samples)
     total = args.samples + sum(rounds)  # the teacher's moves and every round's
@@ -217,14 +225,18 @@ def run(args) -> dict[str, dict]:
         # --seed deploy_seed(args)) nor the collection's sampling (seed args.seed + i)
         robot = SimRobot(env_config, seed=COLLECTION_ROBOT_SEED + 100 * args.seed + i,
                          render=args.motion == "camera", shape=shape)
+        print(f"{shape}: the teacher collects {args.samples:,} moves on {len(distill_tasks)} "
+              f"holes ({args.motion} m) ...", flush=True)
         data = collect_on_robot(teacher, robot, distill_tasks, args.samples,
                                 config.prior_episodes, config.posterior_episodes,
                                 config.context_batch, seed=args.seed + i,
                                 ft_tare=args.ft_tare, motion=args.motion)
         collect_s = time.perf_counter() - t0
+        print(f"{shape}: collected in {collect_s:.0f} s (prior success "
+              f"{data.prior_success:.0%}, posterior {data.posterior_success:.0%})", flush=True)
 
         fit_tasks = []  # camera m: the tasks each fit trained on
-        agent, metrics = fit(data, jax.random.fold_in(key, 10 + i), fit_tasks)
+        agent, metrics = fit(data, jax.random.fold_in(key, 10 + i), fit_tasks, shape)
         extra = {**source, "distill_samples": total,
                  "distill_data": f"SimRobot, {shape}", "distill_motion": MOTION_NOTES[args.motion],
                  "ft_tare": args.ft_tare}  # mjx-pih-deploy tares as the collection did
@@ -232,13 +244,16 @@ def run(args) -> dict[str, dict]:
         for r, samples in enumerate(rounds):  # the latest encoder acts; its moves join the data
             # round r's seeds 10 apart, past the shape index i: round 0 keeps the one-round runs'
             t1 = time.perf_counter()
+            print(f"{shape}: DAgger round {r + 1}: the latest encoder collects {samples:,} "
+                  "moves ...", flush=True)
             student = PearlPolicy.load(write(agent, f"{shape}_round{r + 1}", {
                 **extra, "distill_samples": args.samples + sum(rounds[:r])}))
             extra_data = collect_adaptive(student, robot, distill_tasks, samples,
                                           args.adapt_steps, seed=args.seed + 100 + i + 10 * r,
                                           ft_tare=args.ft_tare, motion=args.motion)
             data = merge(data, extra_data)
-            agent, metrics = fit(data, jax.random.fold_in(key, 20 + i + 10 * r), fit_tasks)
+            agent, metrics = fit(data, jax.random.fold_in(key, 20 + i + 10 * r), fit_tasks,
+                                 f"{shape} round {r + 1}")
             dagger.append({"samples": samples, "seconds": time.perf_counter() - t1,
                            "trial_success": extra_data.prior_success,
                            "safety_stops": extra_data.safety_stops})
@@ -260,11 +275,10 @@ def run(args) -> dict[str, dict]:
                "abs_force_torque_percentiles": {
                    str(q): np.percentile(ft, q, axis=0).tolist() for q in (50, 90, 99, 99.9)},
                **training_summary(metrics)}
-        print(f"{shape}: collected in {collect_s:.0f} s (prior success "
-              f"{data.prior_success:.0%}, posterior {data.posterior_success:.0%}); loss "
-              f"{row['first_loss']:.2f} → {row['final_loss']:.2f}", flush=True)
         success = {}
         for which in ("train", "test"):
+            print(f"{shape} {which}: deploying, {args.episodes} episodes of up to "
+                  f"{args.adapt_steps} moves ...", flush=True)
             success[which] = {"mp_force_own": deploy(own, shape, which, args)}
             if not args.skip_baselines:
                 success[which].update({

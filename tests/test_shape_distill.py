@@ -376,7 +376,8 @@ def test_distill_shapes_refuses_a_negative_round_among_several(capsys):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("motion", ["privileged", "camera"])
-def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path, motion):
+def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path, motion,
+                                                                      capsys):
     """``--dagger-samples 10 6``: two rounds, each acting with the encoder trained on the data
     so far (its export written before the round with that sample count), the final encoder
     on all of it; the JSON lists the rounds and the total, and the m the actual context
@@ -393,6 +394,12 @@ def test_distill_shapes_runs_each_dagger_round_from_the_latest_encoder(tmp_path,
         "--ft-tare", "2", "--skip-baselines", "--export-dir", str(tmp_path / "exports"),
         "--out-dir", str(out), "--commit", "test", "--motion", motion])
     assert rc == 0
+    said = capsys.readouterr().out  # progress before and after each long stage
+    for line in (f"CPSH: the teacher collects 100 moves on 2 holes ({motion} m) ...",
+                 "CPSH: collected in", "CPSH: training a fresh F/T encoder, 20 steps on",
+                 "CPSH: DAgger round 1: the latest encoder collects 10 moves ...",
+                 "CPSH round 2: loss", "CPSH train: deploying, 1 episodes of up to 5 moves"):
+        assert line in said, line
     with open(out / "CPSH.json") as f:
         result = json.load(f)
     assert result["motion_source"] == motion
