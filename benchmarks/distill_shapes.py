@@ -8,9 +8,9 @@ collects the actual context (o, a, o′, m) and the alternative (o, a, o′, f) 
 the NumPy runner). m is the privileged m from S's true hole by default; ``--motion camera``
 takes camera m from the wrist images, as the paper did, on the square scenes (CPSH, CPSH-L:
 the image detector knows the square hole only), the moves whose features were missed handled
-as deployment handles them for the teacher (``session.missed_m_for``). A fresh F/T encoder is
-trained on those buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks KL(teacher ‖ student)) and
-written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
+as deployment handles them for the teacher (``session.missed_m_for``). A fresh F/T encoder
+is trained on those buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks
+KL(teacher ‖ student)) and written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
 ``--episodes`` trials on training and on test holes, within ``--adapt-steps``, beside
 
 * the undistilled F/T encoder (the floor: what the policy does on an uninformed z),

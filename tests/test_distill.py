@@ -208,10 +208,10 @@ def test_distilled_encoder_reproduces_the_teachers_posterior_on_a_synthetic_task
 
 
 def test_training_draws_each_transitions_own_flag():
-    """teacher_draws='any': the jitted training masks exactly the drawn transitions of unknown m: what those
-    hold for m does not change the trained encoder by a bit (two different junk values),
-    while flags shifted by one entry let the junk in; all-true flags train as no flags (to
-    rounding: the masked product is another XLA program)."""
+    """teacher_draws='any': the jitted training masks exactly the drawn transitions of
+    unknown m: what those hold for m does not change the trained encoder by a bit (two
+    different junk values), while flags shifted by one entry let the junk in; all-true flags
+    train as no flags (to rounding: the masked product is another XLA program)."""
     encoder = ContextEncoder(latent_size=2, hidden=(16,))
     teacher = encoder.init(jax.random.PRNGKey(20), jnp.zeros((1, 2 * OBS + ACT + 1)))
     student = init_student(jax.random.PRNGKey(21), encoder, OBS, ACT)
