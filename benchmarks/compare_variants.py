@@ -654,6 +654,12 @@ def main(argv=None) -> int:
         where = None if args.run_dir is None else os.path.join(args.run_dir, name)
         resume = args.resume and where is not None and os.path.isdir(
             os.path.join(where, "checkpoints"))  # a part not begun before starts afresh
+        if where is not None:  # what mjx-pih-export copies into an export of this run
+            os.makedirs(where, exist_ok=True)
+            write_result(os.path.join(where, "result.json"),
+                         {**run_header("compare_variants", "benchmarks.compare_variants",
+                                       argv, args.commit),
+                          "seeds": args.seeds, "comparison": out_json})
         try:
             return train_variant(env, config, args.seeds, train_tasks, log,
                                  max_train_s=args.max_train_s, eval_every=args.eval_every,
