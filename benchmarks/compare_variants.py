@@ -60,6 +60,7 @@ from mjx_pih.evaluation import (
     make_posterior_spread,
     steps_to_reach,
 )
+from mjx_pih.export import write_run_provenance
 from mjx_pih.pearl import loop
 from mjx_pih.pearl.adaptation import MODES, adapt
 from mjx_pih.pearl.config import VARIANTS, preset, sac_from_scratch
@@ -655,11 +656,10 @@ def main(argv=None) -> int:
         resume = args.resume and where is not None and os.path.isdir(
             os.path.join(where, "checkpoints"))  # a part not begun before starts afresh
         if where is not None:  # what mjx-pih-export copies into an export of this run
-            os.makedirs(where, exist_ok=True)
-            write_result(os.path.join(where, "result.json"),
-                         {**run_header("compare_variants", "benchmarks.compare_variants",
-                                       argv, args.commit),
-                          "seeds": args.seeds, "comparison": out_json})
+            write_run_provenance(where, run_header("compare_variants",
+                                                   "benchmarks.compare_variants", argv,
+                                                   args.commit),
+                                 seeds=args.seeds, comparison=out_json)
         try:
             return train_variant(env, config, args.seeds, train_tasks, log,
                                  max_train_s=args.max_train_s, eval_every=args.eval_every,

@@ -15,6 +15,7 @@ from mjx_pih.env_config import EnvConfig, tuples
 from mjx_pih.pearl.config import PearlConfig
 from mjx_pih.pearl.force_context import FORCE_ENCODER
 from mjx_pih.pearl.train import input_scales
+from mjx_pih.provenance import write_json
 
 SENSORS = export_format.SENSORS
 
@@ -143,6 +144,14 @@ def run_provenance(run_dir: str) -> dict:
     if not isinstance(result, dict):
         return {}
     return {k: result[k] for k in PROVENANCE if isinstance(result.get(k), str)}
+
+
+def write_run_provenance(run_dir: str, header: dict, **extra) -> None:
+    """Record a training's ``PROVENANCE`` (from ``header``) and ``extra`` as ``run_dir``'s
+    ``result.json`` before it trains, for a trainer other than ``mjx-pih-train`` (the
+    comparison), so that ``run_provenance`` finds it in an export of that run."""
+    write_json(os.path.join(run_dir, "result.json"),
+               {**{k: header[k] for k in PROVENANCE}, **extra})
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,
