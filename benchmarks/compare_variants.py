@@ -82,7 +82,7 @@ class TrainRun(NamedTuple):
 
 def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, variants=None,
                   points=None, eval_every=0, paper_trials=10, paper_trajectories=10,
-                  run_dir=None, resume=False):
+                  run_dir=None, resume=False, provenance=None):
     """Meta-train all seeds in one compile (``loop.run``); stop once ``max_train_s`` of
     training has passed.
 
@@ -98,7 +98,9 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     (``loop.paper_selection``) of every run on the TRAINING tasks, and per run the best
     instance by its average return (test tasks never choose it). ``run_dir``: checkpoint
     there; ``resume``: continue from its newest checkpoint (a finished run restores at
-    once). Returns a ``TrainRun``.
+    once); ``provenance``: the command's header, written into ``run_dir`` after the first
+    iteration (the loop has checked the run dir by then), for ``mjx-pih-export`` to copy.
+    Returns a ``TrainRun``.
     """
     if variants is None and points is None:
         variants = [config.variant]
@@ -107,8 +109,12 @@ def train_variant(env, config, seeds, train_tasks, log, max_train_s=None, varian
     evaluator = (loop.paper_selection(train_tasks, seeds, groups, codes, paper_trials,
                                       paper_trajectories, config.seed) if eval_every else None)
     previous_eval_s = [0.0]
+    unrecorded = [run_dir is not None and provenance is not None]
 
     def progress(p):
+        if unrecorded[0]:
+            write_run_provenance(run_dir, provenance)
+            unrecorded[0] = False
         if "paper_return" in p.row:
             per = p.row["paper_return"].reshape(groups, seeds)
             log(f"  paper test @ {p.iteration} ({p.eval_s - previous_eval_s[0]:.0f} s; "
@@ -655,17 +661,14 @@ def main(argv=None) -> int:
         where = None if args.run_dir is None else os.path.join(args.run_dir, name)
         resume = args.resume and where is not None and os.path.isdir(
             os.path.join(where, "checkpoints"))  # a part not begun before starts afresh
-        if where is not None:  # what mjx-pih-export copies into an export of this run
-            write_run_provenance(where, run_header("compare_variants",
-                                                   "benchmarks.compare_variants", argv,
-                                                   args.commit),
-                                 seeds=args.seeds, comparison=out_json)
         try:
             return train_variant(env, config, args.seeds, train_tasks, log,
                                  max_train_s=args.max_train_s, eval_every=args.eval_every,
                                  paper_trials=args.paper_trials,
                                  paper_trajectories=args.paper_trajectories, run_dir=where,
-                                 resume=resume, **kwargs)
+                                 resume=resume, provenance=run_header(
+                                     "compare_variants", "benchmarks.compare_variants", argv,
+                                     args.commit), **kwargs)
         except (loop.RunDirError, loop.CheckpointError, loop.TrainingDiverged,
                 FileExistsError) as err:
             parser.exit(2, f"compare_variants: error: {err}\n")

@@ -12,7 +12,7 @@
 #                resumed (by the same mjx-pih-train command with --resume).
 #   peer         brax SAC beside our learner (a timing, alone too), then the env
 #                throughput at 1k / 4k / 16k envs (8 solver iterations), and 4 beside it.
-#   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds) or
+#   position     compare_variants, position setting, for VARIANT=OP|MP|MR (× 3 seeds, exported) or
 #                VARIANT=SAC (SAC from scratch, reward m, on test tasks).
 #                VARIANT=joint: OP, MP and MR (× SEEDS, default 3) in one compiled run.
 #   orientation  the same with ±15° yaw uncertainty, VARIANT=OP|MP|joint (joint: OP and MP).
@@ -79,9 +79,17 @@ position | orientation)
         run cmp_sac benchmarks.compare_variants --setting "$stage" --variants --preset "$preset" \
             --sac-tasks 4 --max-train-s "$max_train_s" --tag _sac --out-dir "$work"
     else
+        # 456-460 s for 3 seeds on an H200 at MAX_TRAIN_S 300 (60 iterations, final params);
+        # checkpointed in RUNS, so RESUME=1 continues a cut one. The seeds are exported from
+        # the run dir (OP's exports are the robot's OP agents).
+        # shellcheck disable=SC2086  # $resume is no argument or one
         run "cmp_$variant" benchmarks.compare_variants --setting "$stage" --variants "$variant" \
             --preset "$preset" --seeds 3 --max-train-s "$max_train_s" --sac-tasks 0 \
-            --tag "_$variant" --out-dir "$work"
+            --spiral-pitch 0 --run-dir "$runs/$stage" $resume --tag "_$variant" --out-dir "$work"
+        for i in 0 1 2; do
+            budget=60 run "export_$i" train.export_cli --run-dir "$runs/$stage/$variant" \
+                --instance "$i" --out "$work/export_$variant/seed$i" --force
+        done
     fi
     ;;
 camera)

@@ -146,12 +146,12 @@ def run_provenance(run_dir: str) -> dict:
     return {k: result[k] for k in PROVENANCE if isinstance(result.get(k), str)}
 
 
-def write_run_provenance(run_dir: str, header: dict, **extra) -> None:
-    """Record a training's ``PROVENANCE`` (from ``header``) and ``extra`` as ``run_dir``'s
-    ``result.json`` before it trains, for a trainer other than ``mjx-pih-train`` (the
-    comparison), so that ``run_provenance`` finds it in an export of that run."""
+def write_run_provenance(run_dir: str, header: dict) -> None:
+    """Record a training's ``PROVENANCE`` (from ``header``) as ``run_dir``'s ``result.json``
+    for a trainer other than ``mjx-pih-train`` (the comparison), so that ``run_provenance``
+    finds it in an export of that run. Call it once the loop has accepted the run dir."""
     write_json(os.path.join(run_dir, "result.json"),
-               {**{k: header[k] for k in PROVENANCE}, **extra})
+               {"benchmark": header.get("benchmark"), **{k: header[k] for k in PROVENANCE}})
 
 
 def export_run(run_dir: str, out_dir: str, sensor: str = "camera", step: int | None = None,

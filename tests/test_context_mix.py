@@ -196,3 +196,24 @@ def test_train_variant_keeps_each_runs_best_paper_test(env):
     np.testing.assert_array_equal(run.best.iteration, 1 + np.argmax(scores, axis=0))
     np.testing.assert_allclose(run.best.score, scores.max(0))
     assert int(run.state.grad_steps[0]) == 3 * config.grad_steps
+
+
+@pytest.mark.slow
+def test_train_variant_records_provenance_once_the_loop_accepts_the_run_dir(env, tmp_path):
+    """compare_variants --run-dir: the command's provenance goes into the run dir after the
+    loop has accepted it (for mjx-pih-export to copy); a second command refused there (the
+    run has trained, no resume) leaves the trained run's record as it was."""
+    from benchmarks.compare_variants import train_variant
+    from mjx_pih.export import run_provenance
+
+    config = dataclasses.replace(TINY, iterations=1, grad_steps=1)
+    tasks = env.tasks(config.num_train_tasks)
+    header = {"benchmark": "compare_variants", "device": "GPU A", "jax": "0.11.2",
+              "commit": "abc1234", "command": "first"}
+    where = str(tmp_path / "OP")
+    train_variant(env, config, 1, tasks, lambda line: None, run_dir=where, provenance=header)
+    assert run_provenance(where) == {k: header[k] for k in ("device", "jax", "commit", "command")}
+    with pytest.raises(FileExistsError):
+        train_variant(env, config, 1, tasks, lambda line: None, run_dir=where,
+                      provenance={**header, "device": "GPU B", "command": "second"})
+    assert run_provenance(where)["command"] == "first"

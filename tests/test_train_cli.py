@@ -113,27 +113,19 @@ def test_an_export_of_a_context_free_agent_is_refused_before_training(tmp_path, 
     assert "use_context=false" in capsys.readouterr().err
 
 
-def test_a_comparison_run_dir_holds_its_provenance_before_it_trains(tmp_path):
-    """compare_variants --run-dir records its command's device, jax, commit and command in
-    each run dir before training (write_run_provenance): run_provenance reads them back for
-    mjx-pih-export, the header's other fields stay out, and the loop still starts a run
-    there (a result.json alone is not a foreign run)."""
-    from mjx_pih.env_config import EnvConfig
+def test_a_comparison_run_dirs_provenance_is_what_an_export_copies(tmp_path):
+    """write_run_provenance (compare_variants --run-dir) records the command's device, jax,
+    commit and command as the run's result.json; run_provenance reads them back for
+    mjx-pih-export, and the header's other fields stay out."""
     from mjx_pih.export import PROVENANCE, run_provenance, write_run_provenance
-    from mjx_pih.pearl import loop
-    from mjx_pih.pearl.config import preset
 
-    header = {"device": "NVIDIA H200", "jax": "0.11.2", "commit": "abc1234", "host": "gpu1",
+    header = {"benchmark": "compare_variants", "device": "NVIDIA H200", "jax": "0.11.2",
+              "commit": "abc1234", "host": "gpu1",
               "command": "python -m benchmarks.compare_variants --variants OP"}
-    where = tmp_path / "cmp" / "OP"
-    write_run_provenance(str(where), header, seeds=3, comparison="compare_position_OP.json")
-    assert run_provenance(str(where)) == {k: header[k] for k in PROVENANCE}
-    saved = json.loads((where / "result.json").read_text())
-    assert saved["seeds"] == 3 and "host" not in saved
-    assert loop.check_run_dir(str(where), preset("smoke"), EnvConfig()) == []
-    with pytest.raises(FileExistsError):  # once it has trained, it is a run to resume
-        (where / "checkpoints" / "3").mkdir(parents=True)
-        loop.check_run_dir(str(where), preset("smoke"), EnvConfig())
+    write_run_provenance(str(tmp_path), header)
+    assert run_provenance(str(tmp_path)) == {k: header[k] for k in PROVENANCE}
+    saved = json.loads((tmp_path / "result.json").read_text())
+    assert saved["benchmark"] == "compare_variants" and "host" not in saved
 
 
 def test_an_export_of_a_run_carries_the_trainings_provenance(tmp_path):

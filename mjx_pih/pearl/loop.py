@@ -22,7 +22,8 @@ Run directory layout::
                               ``select`` so far (training-task success, or the paper test's
                               return: training tasks only; test tasks never choose it).
                               Late-training falls then cost nothing.
-    run_dir/result.json       ``mjx-pih-train``'s result (``mjx_pih.pearl.result``)
+    run_dir/result.json       ``mjx-pih-train``'s result (``mjx_pih.pearl.result``); from
+                              ``compare_variants``, its command's provenance only
 
 Nothing is written before the run dir has been checked (``check_run_dir``): a resume with
 another config is refused naming the differing fields, and files that are not this run's
