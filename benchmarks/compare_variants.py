@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import check_at_least, default_commit, run_header, write_result
-from mjx_pih import overrides
+from mjx_pih import compile_cache, overrides
 from mjx_pih import tasks as tasks_lib
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.env_config import EnvConfig
@@ -461,6 +461,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.resume and args.run_dir is None:
         parser.error("--resume needs --run-dir")
+    compile_cache.enable()  # a resume, or the next part on the same machine, loads compiles
 
     if args.merge is not None:
         files = [f for pattern in args.merge for f in sorted(glob.glob(pattern))]

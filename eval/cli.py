@@ -72,6 +72,9 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from mjx_pih import compile_cache
+
+    compile_cache.enable()
     import jax
     import numpy as np
 

@@ -7,13 +7,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import jax  # after the GL choice
 
+from mjx_pih import compile_cache
+
 # A persistent compilation cache: modules that trace the same env step or trainer compile it
 # once per machine, and a second run of the suite reuses every compile.
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("MJX_PIH_JAX_CACHE",
-                                 os.path.join(os.path.expanduser("~"), ".cache", "mjx_pih_jax")))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+compile_cache.enable()
 
 
 import pytest

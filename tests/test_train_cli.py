@@ -11,7 +11,7 @@ RECORD_FIELDS = (
     "benchmark", "device", "platform", "host", "jax", "mujoco", "mujoco_mjx", "commit",
     "command", "complete", "iterations_done", "variant", "preset", "pearl_config",
     "env_config", "run_dir", "seeds", "adapt_steps", "trials_per_task", "wall_clock_s",
-    "compile_s", "train_s", "eval_s", "eval_during_training_s", "env_steps_all_seeds",
+    "compile_cache", "compile_s", "train_s", "eval_s", "eval_during_training_s", "env_steps_all_seeds",
     "grad_steps_all_seeds", "env_steps_per_s", "grad_steps_per_s", "train_success_per_seed",
     "test_success_per_seed", "actions", "train_success_per_seed_mean_actions",
     "test_success_per_seed_mean_actions", "train_success_per_seed_trajectory",
@@ -143,3 +143,24 @@ def test_an_export_of_a_run_carries_the_trainings_provenance(tmp_path):
     assert "device" not in run_provenance(str(tmp_path))
     (tmp_path / "result.json").write_text("[1, 2")
     assert run_provenance(str(tmp_path)) == {}
+
+
+def test_the_compile_cache_follows_its_environment_variable(tmp_path, monkeypatch):
+    """mjx-pih-train, mjx-pih-eval and compare_variants cache their compiles in
+    $MJX_PIH_JAX_CACHE (default ~/.cache/mjx_pih_jax); "off" leaves JAX's setting alone."""
+    import jax
+
+    from mjx_pih import compile_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv(compile_cache.ENV_VAR, "off")
+        assert compile_cache.enable() is None
+        assert jax.config.jax_compilation_cache_dir == before
+        monkeypatch.setenv(compile_cache.ENV_VAR, str(tmp_path))
+        assert compile_cache.enable() == str(tmp_path)
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+        monkeypatch.delenv(compile_cache.ENV_VAR)
+        assert compile_cache.enable() == compile_cache.DEFAULT_DIR
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

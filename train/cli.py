@@ -185,6 +185,9 @@ def main(argv=None) -> int:
                            evaluation=spec_record(args.spec, args.test_tasks))
     except (loop.RunDirError, FileExistsError) as err:
         return _error(str(err))
+    from mjx_pih import compile_cache
+
+    cached = compile_cache.enable() is not None  # a resume loads the first process's compiles
     import jax
 
     if args.distributed:
@@ -209,7 +212,7 @@ def main(argv=None) -> int:
                                    provenance.default_commit())
     about = {"complete": False, "variant": args.variant, "preset": args.preset,
              "run_dir": os.path.abspath(args.run_dir), "pearl_config": _asdict(config),
-             "env_config": _asdict(env.config)}
+             "env_config": _asdict(env.config), "compile_cache": cached}
     print(f"{PROG}: {args.variant} preset={args.preset} seed={args.seed} "
           f"{f'seeds={args.seeds} ' if seeds else ''}"
           f"tasks={config.num_train_tasks}×{config.envs_per_task} envs, "
