@@ -2,7 +2,7 @@
 
 A second run on the same machine (a resume, the next command of a device call, the test
 suite) loads every compile of the same env step, trainer and evaluation instead of redoing
-it: a smoke run of ``mjx-pih-train`` took 137 s cold and 78 s warm on a 2-core CPU
+it: a smoke run of ``mjx-pih-train`` took 149 s cold and 68 s warm on a 2-core CPU
 (docs/decisions.md, "Persistent compilation cache").
 """
 

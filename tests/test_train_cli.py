@@ -9,9 +9,9 @@ import pytest
 
 RECORD_FIELDS = (
     "benchmark", "device", "platform", "host", "jax", "mujoco", "mujoco_mjx", "commit",
-    "command", "complete", "iterations_done", "variant", "preset", "pearl_config",
-    "env_config", "run_dir", "seeds", "adapt_steps", "trials_per_task", "wall_clock_s",
-    "compile_cache", "compile_s", "train_s", "eval_s", "eval_during_training_s", "env_steps_all_seeds",
+    "command", "complete", "iterations_done", "variant", "preset", "pearl_config", "env_config",
+    "run_dir", "seeds", "adapt_steps", "trials_per_task", "wall_clock_s", "compile_cache",
+    "compile_s", "train_s", "eval_s", "eval_during_training_s", "env_steps_all_seeds",
     "grad_steps_all_seeds", "env_steps_per_s", "grad_steps_per_s", "train_success_per_seed",
     "test_success_per_seed", "actions", "train_success_per_seed_mean_actions",
     "test_success_per_seed_mean_actions", "train_success_per_seed_trajectory",
