@@ -461,7 +461,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.resume and args.run_dir is None:
         parser.error("--resume needs --run-dir")
-    compile_cache.enable()  # a resume, or the next part on the same machine, loads compiles
 
     if args.merge is not None:
         files = [f for pattern in args.merge for f in sorted(glob.glob(pattern))]
@@ -522,6 +521,8 @@ def main(argv=None) -> int:
                 plots.success_figure(setting["curves"], path, figure_baselines(setting))
                 print(f"wrote {path}")
         return 0
+
+    compile_cache.enable()  # a resume, or the next part on the same machine, loads compiles
 
     def log(line):
         print(line, flush=True)
