@@ -12,38 +12,25 @@ policy sends the peg as a function of z (a grid out to ``--reach-extent``, the p
 action, one episode with the hole out of the way): if no z carries the peg 30–40 mm out, the
 ascent cannot reach holes there either.
 
-GPU runs of record (the three run-of-record MP exports, the paper's 20 trials; 4 050 steps,
-above the 3 500 goal at 40 mm, against the paper's 7 000), as two device commands of < 8 min
-each — the three best CPU candidates in one program (the flags' setting and ``--sweep``:
-self-normalised prob with a weak anchor and a wide posterior, α₂ = 3, α₂ = 1 decaying 0.9
-a round, α₂ = 1; docs/decisions.md, "OOD latent ascent: why the paper's reading does not
-move"), then the reach maps and plain adaptation:
-
-  python -m benchmarks.ood_ascent \\
-      benchmarks/results/record/exports/mp_paper_h100/seed0 \\
-      benchmarks/results/record/exports/mp_paper_h100/seed1 \\
-      benchmarks/results/record/exports/mp_paper_h100/seed2 \\
-      --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods ascent \\
-      --prob-form normalised --alphas 1 3 0.01 --lr 1e-3 \\
-      --sweep 1,1,0.01,1e-3,0,normalised,round,0.9 1,1,0.01,1e-3,0,normalised,round \\
-      --out benchmarks/results/ood_ascent_h100.json --plot benchmarks/results/ood_ascent_h100
-  python -m benchmarks.ood_ascent <the same three exports> \\
-      --trials 20 --per-radius 4 --ood-holes 8 --budget 4050 --methods plain \\
-      --reach --reach-extent 40 --reach-grid 33 \\
-      --out benchmarks/results/ood_ascent_plain_h100.json
+The runs of record (``benchmarks/results/record/ood/``: the H100 learner run's three MP
+exports, 20 trials a hole, 4 050 steps, one H200) are two commands, each in its file's
+``command``: the ascent at three settings (the default and ``--sweep`` with α₂ = 1, with and
+without a 0.9 decay; 322 s), then ``--methods plain`` on the same holes (218 s);
+``--plot-from`` draws them together. docs/decisions.md, "OOD latent ascent: the defaults".
 
 All exports (alike: one env, one network shape) run as one batch: the ascent of every
 export, setting, hole and trial is one program, plain adaptation another — on a GPU the env
 step's latency (~35–50 ms per batched step at 1–4 k envs, record/env/env_throughput_h100.json),
-not the batch, bounds them, so 7 000 steps take ≥ 4–6 min whatever the batch (4 050:
-≥ 2.5–3.5 min). ``--max-s`` is checked between programs (reach maps, ascent, plain
-adaptation); the JSON is written after each, marked ``partial`` until the end.
+not the batch, bounds them (measured at 4 050 steps: 322 s for the ascent's 4 320 trials,
+218 s for plain adaptation's 1 440). ``--max-s`` is checked between programs (reach maps,
+ascent, plain adaptation); the JSON is written after each, marked ``partial`` until the end.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 
@@ -330,6 +317,33 @@ def parse_sweep(items, base: OODConfig) -> list[OODConfig]:
     return out
 
 
+METHOD_KEYS = ("ascent", "sweep", "plain", "reach")
+
+
+def load_result(path: str) -> dict:
+    with open(path) as f:
+        return json.load(f)
+
+
+def merge_results(results: list[dict], names: list[str]) -> dict:
+    """One result from several runs of the same exports and holes, each method from the run
+    that measured it; runs of other exports or holes, or a method in two runs, are refused."""
+    merged = {**results[0], "agents": [dict(a) for a in results[0]["agents"]],
+              "merged_from": list(names)}
+    for result, name in zip(results[1:], names[1:]):
+        agents = result["agents"]
+        if [(a["export"], a["sets"]) for a in agents] != [
+                (a["export"], a["sets"]) for a in merged["agents"]]:
+            raise ValueError(f"{name}: other exports or holes than {names[0]}")
+        for into, agent in zip(merged["agents"], agents):
+            for key in METHOD_KEYS:
+                if key in agent:
+                    if key in into:
+                        raise ValueError(f"{name}: {key} is in two of the files")
+                    into[key] = agent[key]
+    return merged
+
+
 def plot(result: dict, prefix: str) -> None:
     """``prefix``_success.png (success vs steps per distance) and ``prefix``_paths.png."""
     import matplotlib
@@ -381,7 +395,7 @@ def plot(result: dict, prefix: str) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("exports", nargs="+", help="export directories (mjx-pih-export)")
+    parser.add_argument("exports", nargs="*", help="export directories (mjx-pih-export)")
     parser.add_argument("--radii", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0])
     parser.add_argument("--per-radius", type=int, default=4, help="holes per radius")
     parser.add_argument("--ood-holes", type=int, default=8,
@@ -419,9 +433,23 @@ def main(argv=None) -> None:
                         help="stop starting new programs after this many seconds")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--commit", default=default_commit())
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out", help="result JSON (required unless --plot-from)")
     parser.add_argument("--plot", help="figure path prefix")
+    parser.add_argument("--plot-from", nargs="+", metavar="JSON",
+                        help="draw --plot from result files of the same holes (e.g. the "
+                             "ascent's and plain adaptation's, run as two commands); no run")
     args = parser.parse_args(argv)
+    if args.plot_from:
+        if args.exports or not args.plot:
+            parser.error("--plot-from takes result files and --plot, not exports")
+        try:
+            merged = merge_results([load_result(f) for f in args.plot_from], args.plot_from)
+        except (OSError, ValueError) as err:
+            parser.error(str(err))
+        plot(merged, args.plot)
+        return
+    if not args.exports or not args.out:
+        parser.error("give export directories and --out (or --plot-from result files)")
     check_at_least(parser, args, 1, "per_radius", "trials", "reach_grid")
     check_at_least(parser, args, 0, "ood_holes")
     args.reach = args.reach or args.reach_only

@@ -4,32 +4,15 @@ No JAX here, so the robot side (``mjx_pih.deploy``) can validate its settings be
 
 L_OOD = −α₁ Σₙ prob(zₙ)·mₙ + α₂ Σ_d 1/σ_d² + α₃ Σ_d (μ_d − sg(μᵢ,d))²
 
-Choices not fixed by the paper (it gives N = 100 and the 7 000-step horizon of its figure):
-
-* mₙ enters the loss on the context's scale (metres / action bound, a full step = 1), so α₁
-  does not depend on the step size.
-* Each round takes ``grad_steps`` Adam steps on the trial's encoder copy; μᵢ, the mean of the
-  posterior the round's zₙ were drawn from, anchors all of them (the posterior "resulting
-  from the previous optimization step").
-* The learning rate is set for the paper's 3 × 200 encoder. Measured on peg-in-hole (CPU,
-  the run-of-record seed-0 export, L_OOD's terms at a round's first and last Adam step,
-  benchmarks/results/archive/ood_ascent_cpu/ood_ascent_cpu_{joint,lr}.json, 3 rounds each): at 1e-2 and 1e-3 the
-  loss rose over the round's 30 steps in 7 of 12 rounds (Adam moves all ~83 k weights by
-  ~lr at once and overshoots); at 1e-4 and 3e-4 it fell in 10 of 12 (e.g. anchor term
-  8.2 → 1.2 while the first term went 0 → −7, and −2 → −236 in the next round).
-  Every round starts with the posterior of its new samples several σ from the mean they
-  were drawn from (anchor term 6–8 at α₃ = 1, σ ≈ 0.1), so prob(zₙ) ≈ 0 until the steps
-  bring it back.
-* α₁..α₃ and the 30 steps per round: the hidden-goal probe (``mjx_pih.probe``, goals ~1.9
-  from the start against 1.0 in training, 8 trials on each of 3 goals, budget 3 000, its
-  64 × 64 encoder at learning rate 1e-2) solves 62–88 % per goal, plain adaptation 0 %;
-  α₃ = 10…1000 or α₂ = 1e-2 there: 12–75 %. On peg-in-hole the paper's reading gets no
-  gradient from the first term (a round's posterior starts far from its zₙ, and with the
-  density σ collapses whatever α₂ ≤ 1): ``prob_form`` and ``posterior_context`` name the
-  measured deviations; docs/decisions.md, "OOD latent ascent: why the paper's reading does
-  not move".
-* The exploration before the first round is one episode on one z ~ N(0, I), as
-  trajectory-based adaptation's first trajectory.
+The paper gives N = 100, the 7 000-step horizon and prob(zₙ) as the posterior's density; the
+rest are measured choices. With the density the first term has no gradient on peg-in-hole
+(a round's posterior starts several σ from its zₙ), so the defaults take the self-normalised
+prob (``prob_form="normalised"``) with a wide posterior and a weak anchor: α 1 / 3 / 0.01,
+Adam at 1e-3, 30 steps a round. On an H200, 20 trials a hole on three MP exports, it inserted
+90 % of the 5–8 mm holes' trials and 43–59 % at 10–40 mm within 4 050 steps, where plain
+adaptation got 50 % and 0–17 % (docs/decisions.md, "OOD latent ascent: the defaults"). mₙ
+enters on the context's scale (a full step = 1); μᵢ, the mean the round's zₙ were drawn
+from, anchors all of a round's steps; the exploration is one episode on one z ~ N(0, I).
 """
 
 from __future__ import annotations
@@ -49,7 +32,7 @@ class OODConfig:
 
     alpha_1: float = 1.0
     """α₁: weight of −Σₙ prob(zₙ)·mₙ, which pulls the posterior towards z of high m."""
-    alpha_2: float = 1e-3
+    alpha_2: float = 3.0
     """α₂: weight of Σ_d 1/σ_d², which keeps the posterior wide enough to explore (with the
     density the first term also scales as 1/σ²; with ``prob_form="normalised"`` α₂ = 1–3
     holds σ at 1–3, which is what carries μ to 20–30 mm holes in a few rounds:
@@ -58,7 +41,7 @@ class OODConfig:
     """α₂'s factor per round: round r (0 first) weighs the width term α₂ · decay^r, so a
     wide posterior explores early and may narrow onto the hole later (1: constant, the
     paper; docs/decisions.md, "OOD latent ascent")."""
-    alpha_3: float = 1.0
+    alpha_3: float = 0.01
     """α₃: weight of Σ_d (μ_d − sg(μᵢ,d))², which keeps each round's move of μ small."""
     samples: int = 100
     """N: transitions collected per round, each with its own zₙ ~ current posterior (paper)."""
@@ -69,17 +52,17 @@ class OODConfig:
     hole — is minimised by moving the posterior off all its samples (prob(zₙ) → 0, the term
     → 0 from above), a jump in no particular direction that only α₃ limits. Measured on
     peg-in-hole (CPU, 16 trials at 5–20 mm, benchmarks/results/archive/ood_ascent_cpu/ood_ascent_cpu_sweep.json):
-    at the default weights the median first term after a round's last step is −0.000, the
+    with the density at α 1 / 1e-3 / 1 the median first term after a round's last step is −0.000, the
     posterior has left its samples. With the baseline only the z of above-average m
     attract."""
-    prob_form: str = "density"
+    prob_form: str = "normalised"
     """prob(zₙ) in the first term: the paper's "density", "log" density or "normalised"
     (density / its sum over the round); docs/decisions.md, "OOD latent ascent"."""
     posterior_context: str = "round"
     """L_OOD's posterior over the paper's "round" (its N new transitions), the "sampled"
     context (the one the zₙ's posterior came from) or the "explored" episode's (always);
     docs/decisions.md, "OOD latent ascent"."""
-    learning_rate: float = 1e-4
+    learning_rate: float = 1e-3
     """Adam learning rate of the encoder copy (see the module notes)."""
     grad_steps: int = 30
     """Adam steps on L_OOD per round."""

@@ -48,7 +48,8 @@ def test_alpha_2_decays_per_round():
     for r in range(3):
         np.testing.assert_allclose(float(ood.round_weights(weights, jnp.int32(r)).alpha_2),
                                    config.alpha_2_at(r), rtol=1e-6)
-    assert float(ood.round_weights(weights, 2).alpha_3) == config.alpha_3
+    np.testing.assert_allclose(float(ood.round_weights(weights, 2).alpha_3), config.alpha_3,
+                               rtol=1e-6)
 
 
 def _linear_encoder(mean, variance):
@@ -64,7 +65,7 @@ def _linear_encoder(mean, variance):
 
 def test_loss_against_hand_computed_value():
     encoder, params = _linear_encoder(0.3, 0.5)
-    config = OODConfig(alpha_1=1.0, alpha_2=0.1, alpha_3=2.0)
+    config = OODConfig(alpha_1=1.0, alpha_2=0.1, alpha_3=2.0, prob_form="density")
     context = jnp.zeros((2, 2))
     z, m = jnp.array([[0.3], [0.8]]), jnp.array([1.0, -2.0])
     loss, (post, terms) = ood.ood_loss(params, encoder.apply, context, z, m, jnp.array([0.1]),
@@ -105,7 +106,7 @@ def test_log_and_normalised_prob_forms_against_hand_computed_values():
         expected = -1.5 * (prob[0] * 1.0 + prob[1] * -2.0) + rest
         np.testing.assert_allclose(float(loss), expected, rtol=1e-6)
     # The posterior from the first transition alone, N(0.3, 0.5), and both samples counted.
-    config = OODConfig(alpha_1=1.0, alpha_2=0.1, alpha_3=2.0)
+    config = OODConfig(alpha_1=1.0, alpha_2=0.1, alpha_3=2.0, prob_form="density")
     loss, _ = ood.ood_loss(params, encoder.apply, context, z, m, jnp.array([0.1]), config,
                            mask=jnp.array([1.0, 0.0]), sample_mask=jnp.ones(2))
     density = [math.exp(-(zn - mu) ** 2 / (2 * 0.5)) / math.sqrt(2 * math.pi * 0.5)
@@ -384,7 +385,9 @@ def probe_runs():
     iteration = jax.jit(trainer.iteration)
     for _ in range(50):
         state, _ = iteration(state)
-    config = OODConfig(step_budget=3000, learning_rate=1e-2)  # the probe's small encoder
+    # the paper's density reading at lr 1e-2 for the probe's small encoder (62–88 % measured)
+    config = OODConfig(step_budget=3000, learning_rate=1e-2, prob_form="density",
+                       alpha_2=1e-3, alpha_3=1.0)
     total = ood.total_steps(config, env.config.episode_length)
     far, key = jnp.asarray(FAR_GOALS), jax.random.PRNGKey(1)
     plain = jax.jit(lambda p: adapt(trainer, p, far, key, total, "single", 8))(state.params)

@@ -8,6 +8,7 @@ from benchmarks.ood_ascent import (
     curves,
     hole_sets,
     main,
+    merge_results,
     parse_sweep,
     reach_config,
     reach_of_holes,
@@ -114,3 +115,30 @@ def test_sweep_entries_keep_the_base_budget():
         parse_sweep(["2,0.1,30,1e-3,0,normalised,round,1.5"], base)
     with pytest.raises(ValueError, match="OODConfig.prob_form"):
         parse_sweep(["2,0.1,30,1e-3,0,densty"], base)
+
+
+def _result(methods, holes=((10.0, 0.0),)):
+    sets = {"r10": {"holes_mm": [list(h) for h in holes]}}
+    return {"agents": [{"export": "e0", "sets": sets,
+                        **{m: {"sets": {"r10": {"curve": [0.0, 1.0], "curve_steps": [50, 100]}}}
+                           for m in methods}}]}
+
+
+def test_merge_takes_each_method_from_the_run_that_measured_it(tmp_path):
+    merged = merge_results([_result(["ascent"]), _result(["plain"])], ["a.json", "b.json"])
+    assert set(merged["agents"][0]) >= {"ascent", "plain"}
+    assert merged["merged_from"] == ["a.json", "b.json"]
+    with pytest.raises(ValueError, match="other exports or holes"):
+        merge_results([_result(["ascent"]), _result(["plain"], holes=((20.0, 0.0),))],
+                      ["a.json", "b.json"])
+    with pytest.raises(ValueError, match="ascent is in two"):
+        merge_results([_result(["ascent"]), _result(["ascent"])], ["a.json", "b.json"])
+
+
+def test_plot_from_refuses_exports_and_a_missing_prefix(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--plot-from", "a.json"])
+    with pytest.raises(SystemExit):
+        main([EXPORT, "--plot-from", "a.json", "--plot", str(tmp_path / "x")])
+    with pytest.raises(SystemExit):
+        main([EXPORT])  # no --out

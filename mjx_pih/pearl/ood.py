@@ -12,7 +12,8 @@ episode with ``posterior_context="explored"``) is the next round's.
 Measured deviations, named in OODConfig (docs/decisions.md): ``posterior_context`` infers
 L_OOD's posterior from the context the zₙ's posterior came from (at a round's first step
 prob(zₙ) is then their sampling density) or always from the exploration episode, and
-``prob_form`` puts the log-density or the self-normalised density in the first term;
+``prob_form`` puts the log-density or the self-normalised density (the default, measured
+best) in the first term in place of the paper's density;
 ``alpha_2_decay`` lowers the width term's weight round by round.
 A trial stops at its first success (its encoder and posterior freeze; later successes do not
 count). Tasks × trials run as one ``lax.scan`` over rounds with the encoder copies and their
