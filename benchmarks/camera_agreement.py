@@ -5,9 +5,11 @@ above the plate, and a horizontal move of up to 2 mm per axis; compares the sign
 terms of camera m and privileged m on axis moves larger than 0.5 mm.
 
 The "images" case does the same with the deployment pipeline: frames rendered by the
-simulated robot (classic MuJoCo) and features found by OpenCV (``mjx_pih.deploy.vision``).
+simulated robot (classic MuJoCo) and features found by OpenCV (``mjx_pih.deploy.vision``);
+``--shapes`` adds other peg / hole scenes (``images_GPGH``: the gear hole).
 
-  python -m benchmarks.camera_agreement --out benchmarks/results/record/deployment/camera_agreement.json
+  python -m benchmarks.camera_agreement --shapes CPSH GPGH GPCS \
+      --out benchmarks/results/record/deployment/camera_agreement.json
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import camera as camera_lib
+from mjx_pih.deploy.shapes import SHAPES
 from mjx_pih.env_config import CameraConfig
 from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes
 
@@ -70,7 +73,7 @@ def _agreement(priv, cam, moved) -> dict:
 
 
 def image_sign_agreement(n: int = 1000, seed: int = 0,
-                         config: CameraConfig | None = None) -> dict:
+                         config: CameraConfig | None = None, shape: str = "CPSH") -> dict:
     """As ``sign_agreement``, on rendered frames with the OpenCV detector (CPU MuJoCo).
 
     Also scores the training-time camera model (``mjx_pih.camera``) frame by frame: with the
@@ -84,7 +87,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0,
     from mjx_pih.env_config import EnvConfig
 
     config = config or CameraConfig()
-    robot = SimRobot(EnvConfig(camera=config), seed=seed)
+    robot = SimRobot(EnvConfig(camera=config), seed=seed, shape=shape)
     rng = np.random.default_rng(seed)
     exact = dataclasses.replace(config, pixel_noise_px=0.0, dropout_prob=0.0)
     centre = jnp.array([config.image_width, config.image_height], jnp.float32) / 2
@@ -134,6 +137,9 @@ def main(argv=None) -> int:
     parser.add_argument("--draws", type=int, default=20000)
     parser.add_argument("--image-draws", type=int, default=1000,
                         help="draws of the rendered-image case (0: skip it)")
+    parser.add_argument("--shapes", nargs="+", default=["CPSH"], choices=list(SHAPES),
+                        help="simulated robots of the rendered-image case: CPSH's row is "
+                             "'images', another shape's 'images_<shape>'")
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", default="benchmarks/results/camera_agreement.json")
     args = parser.parse_args(argv)
@@ -144,9 +150,12 @@ def main(argv=None) -> int:
     cases.update({f"pixel_noise_{s}": dataclasses.replace(base, pixel_noise_px=s)
                   for s in (0.0, 1.0, 2.0)})
     cases["no_occlusion"] = dataclasses.replace(base, occlusion=False)
+    if args.image_draws < 0 or args.draws < 1:
+        parser.error("--draws must be >= 1 and --image-draws >= 0")
     rows = {name: sign_agreement(cfg, args.draws) for name, cfg in cases.items()}
-    if args.image_draws:
-        rows["images"] = image_sign_agreement(args.image_draws)
+    for shape in args.shapes if args.image_draws else ():
+        rows["images" if shape == "CPSH" else f"images_{shape}"] = image_sign_agreement(
+            args.image_draws, shape=shape)
     for name, row in rows.items():
         print(f"{name:16s} agreement {100 * row['agreement']:5.1f}% (x {100 * row['agreement_x']:5.1f}"
               f", y {100 * row['agreement_y']:5.1f})  coverage {100 * row['coverage']:5.1f}%")

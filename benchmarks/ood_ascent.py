@@ -15,8 +15,9 @@ ascent cannot reach holes there either.
 The runs of record (``benchmarks/results/record/ood/``: the H100 learner run's three MP
 exports, 20 trials a hole, 4 050 steps, one H200) are two commands, each in its file's
 ``command``: the ascent at three settings (the default and ``--sweep`` with α₂ = 1, with and
-without a 0.9 decay; 322 s), then ``--methods plain`` on the same holes (218 s);
-``--plot-from`` draws them together. docs/decisions.md, "OOD latent ascent: the defaults".
+without a 0.9 decay; 322 s; run as ``--methods ascent plain --max-s 280``, which skipped
+plain, so that file is marked ``partial``), then ``--methods plain`` on the same holes
+(218 s); ``--plot-from`` draws them together. docs/decisions.md, "OOD latent ascent: the defaults".
 
 All exports (alike: one env, one network shape) run as one batch: the ascent of every
 export, setting, hole and trial is one program, plain adaptation another — on a GPU the env
@@ -328,6 +329,11 @@ def load_result(path: str) -> dict:
 def merge_results(results: list[dict], names: list[str]) -> dict:
     """One result from several runs of the same exports and holes, each method from the run
     that measured it; runs of other exports or holes, or a method in two runs, are refused."""
+    for result, name in zip(results, names):
+        if not (isinstance(result, dict) and isinstance(result.get("agents"), list) and all(
+                isinstance(a, dict) and "export" in a and "sets" in a
+                for a in result["agents"])):
+            raise ValueError(f"{name}: not an ood_ascent result (no agents with export, sets)")
     merged = {**results[0], "agents": [dict(a) for a in results[0]["agents"]],
               "merged_from": list(names)}
     for result, name in zip(results[1:], names[1:]):
@@ -440,12 +446,14 @@ def main(argv=None) -> None:
                              "ascent's and plain adaptation's, run as two commands); no run")
     args = parser.parse_args(argv)
     if args.plot_from:
-        if args.exports or not args.plot:
-            parser.error("--plot-from takes result files and --plot, not exports")
+        if args.exports or args.out or not args.plot:
+            parser.error("--plot-from takes result files and --plot, not exports or --out")
         try:
             merged = merge_results([load_result(f) for f in args.plot_from], args.plot_from)
         except (OSError, ValueError) as err:
             parser.error(str(err))
+        if not any("ascent" in a for a in merged["agents"]):
+            parser.error("--plot-from: no file holds an ascent to draw")
         plot(merged, args.plot)
         return
     if not args.exports or not args.out:

@@ -51,8 +51,9 @@ class OODConfig:
     Without it a round whose m are mostly negative — the policy moving away from a far
     hole — is minimised by moving the posterior off all its samples (prob(zₙ) → 0, the term
     → 0 from above), a jump in no particular direction that only α₃ limits. Measured on
-    peg-in-hole (CPU, 16 trials at 5–20 mm, benchmarks/results/archive/ood_ascent_cpu/ood_ascent_cpu_sweep.json):
-    with the density at α 1 / 1e-3 / 1 the median first term after a round's last step is −0.000, the
+    peg-in-hole (CPU, 16 trials at 5–20 mm,
+    benchmarks/results/archive/ood_ascent_cpu/ood_ascent_cpu_sweep.json): with the density
+    at α 1 / 1e-3 / 1 the median first term after a round's last step is −0.000, the
     posterior has left its samples. With the baseline only the z of above-average m
     attract."""
     prob_form: str = "normalised"

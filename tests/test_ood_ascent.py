@@ -142,3 +142,17 @@ def test_plot_from_refuses_exports_and_a_missing_prefix(tmp_path):
         main([EXPORT, "--plot-from", "a.json", "--plot", str(tmp_path / "x")])
     with pytest.raises(SystemExit):
         main([EXPORT])  # no --out
+
+
+def test_plot_from_refuses_other_files_and_files_without_an_ascent(tmp_path):
+    import json
+
+    other, plain = tmp_path / "other.json", tmp_path / "plain.json"
+    other.write_text(json.dumps({"rows": []}))
+    plain.write_text(json.dumps(_result(["plain"])))
+    with pytest.raises(ValueError, match="not an ood_ascent result"):
+        merge_results([{"rows": []}], ["other.json"])
+    for files in ([str(other)], [str(plain)]):
+        with pytest.raises(SystemExit):
+            main(["--plot-from", *files, "--plot", str(tmp_path / "x")])
+    assert not list(tmp_path.glob("x*"))

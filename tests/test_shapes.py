@@ -201,8 +201,8 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
                        context_size(ENV.obs_size, ENV.action_size))
     export_params(params, pearl, ENV, str(tmp_path / "mp"))
     made = []
-    # the camera's detector knows the square hole only: refused before any robot is made
-    assert main([str(tmp_path / "mp"), "--shape", "GPGH", "--quiet"],
+    # the camera's detector finds holes, not GPCS's shaft: refused before any robot is made
+    assert main([str(tmp_path / "mp"), "--shape", "GPCS", "--quiet"],
                 make_robot=lambda *a: made.append(a)) == 2 and made == []
 
     def make_robot(env_config, seed, shape="CPSH"):

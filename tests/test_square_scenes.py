@@ -55,11 +55,17 @@ def test_second_scene_is_the_cpsh_scene_of_its_sizes():
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_detector_matches_projections_on_the_second_scene(seed):
+@pytest.mark.parametrize("shape, peg_px, hole_px, gap_px",
+                         [("CPSH-L", 4.0, 4.0, 2.5), ("GPGH", 6.0, 9.0, 4.5)])
+def test_detector_matches_projections_on_the_other_camera_scenes(shape, peg_px, hole_px,
+                                                                 gap_px, seed):
     """As for CPSH (``tests/test_sim_robot.py``), with the robot's own geometry: peg tip and
-    hole centre within 4 px of their true projections, the hole − peg vector within 2.5 px
-    on average, over a new camera (focal length, mount jitter) every frame."""
-    robot = SimRobot(ENV, seed=10 + seed, shape="CPSH-L")
+    hole centre within ``peg_px`` / ``hole_px`` of their true projections, the hole − peg
+    vector within ``gap_px`` on average, over a new camera (focal length, mount jitter) every
+    frame. The square-edge rules place a gear less exactly: over 12 seeds the largest
+    errors were 2.1–2.7 px (peg) and 1.3–2.6 px (hole) on CPSH-L, 2.2–4.4 and 2.1–6.8 px on
+    GPGH."""
+    robot = SimRobot(ENV, seed=10 + seed, shape=shape)
     detector = vision.detector_for(robot.geometry)
     rng = np.random.default_rng(seed)
     peg_err, hole_err, gap_err = [], [], []
@@ -74,10 +80,10 @@ def test_detector_matches_projections_on_the_second_scene(seed):
             hole_true = robot.true_projection(robot.hole_top_world())
             hole_err.append(np.linalg.norm(det.hole - hole_true))
             gap_err.append(np.linalg.norm(det.hole - det.peg - (hole_true - peg_true)))
-    assert max(peg_err) < 4.0, peg_err
+    assert max(peg_err) < peg_px, peg_err
     assert len(hole_err) >= 3
-    assert max(hole_err) < 4.0, hole_err
-    assert np.mean(gap_err) < 2.5, gap_err
+    assert max(hole_err) < hole_px, hole_err
+    assert np.mean(gap_err) < gap_px, gap_err
 
 
 def test_bad_square_pegs_are_clear_errors():
@@ -99,8 +105,8 @@ def test_bad_square_pegs_are_clear_errors():
 
 
 def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path, capsys):
-    """``--shape CPSH-L`` is a square hole: camera m runs there (a gear needs privileged m),
-    and the summary holds the scene's geometry."""
+    """``--shape CPSH-L`` is a square hole: camera m runs there (GPCS's shaft needs
+    privileged m), and the summary holds the scene's geometry."""
     out = tmp_path / "deploy.json"
     rc = cli.main([camera_export, "--shape", "CPSH-L", "--episodes", "1", "--steps", "4",
                    "--quiet", "--out", str(out)])
@@ -109,16 +115,18 @@ def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path,
     assert summary["shape"] == "CPSH-L" and summary["motion"] == "camera"
     assert summary["robot_geometry"] == dataclasses.asdict(
         SimRobot(ENV, render=False, shape="CPSH-L").geometry)
-    assert cli.main([camera_export, "--shape", "GPGH", "--quiet"]) == 2
-    assert "square hole only" in capsys.readouterr().err
+    assert cli.main([camera_export, "--shape", "GPCS", "--quiet"]) == 2
+    assert "not this shape's shaft" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # renders ~100 frames per scene
-@pytest.mark.parametrize("shape", ["CPSH", "CPSH-L"])
-def test_image_m_signs_agree_with_privileged_on_both_scenes(shape):
+@pytest.mark.parametrize("shape, floor", [("CPSH", 0.95), ("CPSH-L", 0.95), ("GPGH", 0.85)])
+def test_image_m_signs_agree_with_privileged_on_every_camera_scene(shape, floor):
     """Random moves from the start pose down to the plate: where a move > 0.5 mm along an
     axis had both features detected, camera m's sign on that axis is privileged m's in at
-    least 95 % of cases, on either scene (``tests/test_sim_robot.py`` for CPSH alone)."""
+    least ``floor`` of cases, on each scene whose hole the detector finds (the gear hole's
+    outline places its centre less exactly: 93 % against 98 % over 1,000 random moves,
+    ``benchmarks.camera_agreement --shapes``)."""
     robot = SimRobot(ENV, seed=2, shape=shape)
     detector = vision.detector_for(robot.geometry)
     hole_height = -robot.geometry.hole_depth_mm * MM
@@ -144,4 +152,4 @@ def test_image_m_signs_agree_with_privileged_on_both_scenes(shape):
                 break
             pose, det = nxt, det2
     assert covered >= 30, covered
-    assert agree / covered >= 0.95, (agree, covered)
+    assert agree / covered >= floor, (agree, covered)

@@ -168,8 +168,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
     parser.add_argument("--shape", choices=list(shapes.SHAPES), default="CPSH",
                         help="the simulated robot's peg and hole (mjx_pih.deploy.shapes); "
-                             "the camera's detector knows the square hole only (CPSH, "
-                             "CPSH-L), so the others need --privileged-m")
+                             "the camera's detector finds a hole, not GPCS's shaft, so GPCS "
+                             "needs --privileged-m")
     parser.add_argument("--out", default=None, help="write the summary JSON here")
     parser.add_argument("--force", action="store_true", help="replace an existing --out file")
     parser.add_argument("--allow-unsigned", action="store_true",
@@ -335,10 +335,10 @@ def main(argv=None, make_robot=None) -> int:
                              f"{ft_tare!r}")
         from mjx_pih.deploy import shapes
 
-        square = isinstance(shapes.SHAPES[args.shape], shapes.SQUARE)
-        if camera and not (square or args.privileged_m):
-            raise ValueError(f"--shape {args.shape}: camera m detects the square hole only; "
-                             "add --privileged-m (or deploy an F/T export)")
+        seen = isinstance(shapes.SHAPES[args.shape], shapes.CAMERA_M)
+        if camera and not (seen or args.privileged_m):
+            raise ValueError(f"--shape {args.shape}: camera m detects a hole, not this "
+                             "shape's shaft; add --privileged-m (or deploy an F/T export)")
         ood_config = None
         if args.ood:  # every OOD setting checked here, before the robot exists
             ood_config, tasks = _ood_setup(args, manifest)
