@@ -1,7 +1,8 @@
 """The results of record: one row per claim, each value read from the file that measured it.
 
 ``benchmarks/results/record/index.json`` lists the rows: the claim, the paper's number, the
-result file (under ``results/record/``) and where in it the value stands. Device, commit and
+result file (under ``results/record/``; or ``files``, one per seed, each holding the same
+paths) and where in it the value stands. Device, commit and
 command come from the file's own header (``common.run_header``), so nothing is copied by
 hand. The README's results table is rendered from it, and a test checks that they agree.
 
@@ -120,30 +121,55 @@ def load(path: str) -> dict:
 
 
 def rows(index_path: str = INDEX) -> list[dict]:
-    """Every index row with its measured value, device and commit read from its file."""
+    """Every index row with its measured value, device and commit read from its file.
+
+    A row names one ``file``, or ``files`` (e.g. one per seed) that each hold its ``paths``:
+    its value is then every file's values in order, shown file by file."""
     with open(index_path) as f:
         index = json.load(f)
+    here = os.path.dirname(index_path)
     out = []
     for row in index["rows"]:
         if row.get("format") not in FORMATS:
             raise RecordError(f"{row['claim']}: format must be one of {FORMATS}")
-        data = load(os.path.join(os.path.dirname(index_path), row["file"]))
-        try:
-            values = [resolve(data, p) for p in row["paths"]]
-        except RecordError as err:
-            raise RecordError(f"{row['claim']}: {row['file']}: {err}") from None
-        check_derived(row, data)
+        files = row["files"] if "files" in row else [row["file"]]
+        if not (isinstance(files, list) and files) or ("files" in row and "file" in row):
+            raise RecordError(f"{row['claim']}: give one 'file' or a non-empty 'files' list")
+        groups, sources = [], []
+        for name in files:
+            data = load(os.path.join(here, name))
+            try:
+                groups.append([resolve(data, p) for p in row["paths"]])
+            except RecordError as err:
+                raise RecordError(f"{row['claim']}: {name}: {err}") from None
+            check_derived({**row, "file": name}, data)
+            sources.append(data)
+        values = [v for group in groups for v in group]
         value = values[0] if len(values) == 1 else values
-        device, commit, command = (data.get(k, "?") for k in ("device", "commit", "command"))
         if "device_from" in row:  # a merged value measured on several runs: name them all
-            sources = [load(os.path.join(os.path.dirname(index_path), f))
-                       for f in row["device_from"]]
-            device, commit = (" + ".join(dict.fromkeys(d.get(k, "?") for d in sources))
-                              for k in ("device", "commit"))
-            command = [d.get("command", "?") for d in sources]
-        out.append({**row, "value": value, "measured": fmt(value, row["format"]),
-                    "device": device, "commit": commit, "command": command})
+            sources = [load(os.path.join(here, f)) for f in row["device_from"]]
+        device, commit = (" + ".join(dict.fromkeys(d.get(k, "?") for d in sources))
+                          for k in ("device", "commit"))
+        commands = [d.get("command", "?") for d in sources]
+        measured = (fmt(value, row["format"]) if len(files) == 1 else
+                    ", ".join(fmt(g[0] if len(g) == 1 else g, row["format"]) for g in groups))
+        out.append({**row, "value": value, "measured": measured, "device": device,
+                    "commit": commit,
+                    "command": commands[0] if len(commands) == 1 else commands})
     return out
+
+
+def _link(row: dict) -> str:
+    """The result file, or the folder that holds all of a row's files."""
+    files = row.get("files", [row.get("file")])
+    if len(files) == 1:
+        return f"[{os.path.basename(files[0])}](benchmarks/results/record/{files[0]})"
+    folder = os.path.commonpath(files)
+    names = [os.path.relpath(f, folder) for f in files]
+    head = os.path.commonprefix(names)
+    tail = os.path.commonprefix([n[len(head):][::-1] for n in names])[::-1]
+    label = f"{head}{{{','.join(n[len(head):len(n) - len(tail)] for n in names)}}}{tail}"
+    return f"[{label}](benchmarks/results/record/{folder}/)"
 
 
 def table(records: list[dict]) -> str:
@@ -153,7 +179,7 @@ def table(records: list[dict]) -> str:
     for r in records:
         lines.append(f"| {r['claim']} | {r['paper']} | {r['measured']} | "
                      f"{r.get('steps', '—')} | {r.get('instance', '—')} | {r['device']} | "
-                     f"[{os.path.basename(r['file'])}](benchmarks/results/record/{r['file']}) |")
+                     f"{_link(r)} |")
     return "\n".join(lines)
 
 

@@ -96,3 +96,21 @@ def test_hand_typed_steps_and_instance_must_agree_with_the_file(tmp_path):
     with pytest.raises(record.RecordError, match="steps 100.*says 150"):
         check(paths=[["adapt_steps"]], steps=100)
     assert check(paths=[["adapt_steps"]], format="count")  # no steps typed: nothing to check
+
+
+def test_a_row_over_several_files_reads_each_and_shows_them_file_by_file(tmp_path):
+    for seed, (a, b) in enumerate(((0.5, 0.25), (1.0, 0.75))):
+        (tmp_path / "d").mkdir(exist_ok=True)
+        (tmp_path / "d" / f"s{seed}.json").write_text(json.dumps(
+            {"device": f"dev{seed}", "commit": "c", "command": f"cmd {seed}", "x": a, "y": b}))
+    row = {"claim": "c", "paper": "—", "files": ["d/s0.json", "d/s1.json"],
+           "paths": [["x"], ["y"]], "format": "percent"}
+    (tmp_path / "index.json").write_text(json.dumps({"rows": [row]}))
+    (out,) = record.rows(str(tmp_path / "index.json"))
+    assert out["value"] == [0.5, 0.25, 1.0, 0.75]
+    assert out["measured"] == "50.0 % / 25.0 %, 100.0 % / 75.0 %"
+    assert out["device"] == "dev0 + dev1" and out["command"] == ["cmd 0", "cmd 1"]
+    assert "[s{0,1}.json](benchmarks/results/record/d/)" in record.table([out])
+    (tmp_path / "index.json").write_text(json.dumps({"rows": [{**row, "file": "d/s0.json"}]}))
+    with pytest.raises(record.RecordError, match="one 'file' or a non-empty 'files'"):
+        record.rows(str(tmp_path / "index.json"))
