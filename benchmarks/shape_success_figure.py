@@ -51,6 +51,7 @@ OP_X_LIMIT = 500
 """OP's curve is drawn this far (its success at 500 steps is the paper's other figure)."""
 REPORT_STEPS = (50, 100, 150, 500, 1000)
 DEFAULT_GLOBS = ("benchmarks/results/record/deployment/deploy_sim_cpsh_seed*.json",
+                 "benchmarks/results/record/deployment/deploy_sim_gpgh_seed*.json",
                  "benchmarks/results/record/deployment/mp_force/*.json",
                  "benchmarks/results/record/deployment/mp_force_camera/*.json",
                  "benchmarks/results/record/deployment/op_sparse/*.json")
