@@ -25,11 +25,13 @@ import numpy as np
 
 from benchmarks.common import default_commit, run_header, write_result
 from mjx_pih import camera as camera_lib
-from mjx_pih.deploy.shapes import SHAPES
 from mjx_pih.env_config import CameraConfig
 from mjx_pih.motion import camera_motion_to_hole_axes, motion_to_hole_axes
 
 MM = 1e-3
+IMAGE_SHAPES = ("CPSH", "GPGH", "GPCS")
+"""Simulated scenes the image case renders: those of CPSH's sizes, which the CPSH-sized moves
+and the camera model below assume (``mjx_pih.deploy.shapes``)."""
 PEG_HALF, HOLE_HALF, PEG_LEN = 5 * MM, 5.5 * MM, 30 * MM
 
 
@@ -79,8 +81,12 @@ def image_sign_agreement(n: int = 1000, seed: int = 0,
     Also scores the training-time camera model (``mjx_pih.camera``) frame by frame: with the
     rendered frame's own camera, noise and dropout off, does it call the hole detected
     exactly when the OpenCV detector does (``validity_match``), and how often (``model_valid``
-    beside ``image_valid``)?
+    beside ``image_valid``)? The model is CPSH's square peg and hole, so on another shape
+    (``IMAGE_SHAPES``: scenes of CPSH's sizes) those two say how far that shape's detection
+    departs from the square's, not how well a model of it matches.
     """
+    if shape not in IMAGE_SHAPES:
+        raise ValueError(f"shape must be one of {IMAGE_SHAPES} (CPSH's sizes), got {shape!r}")
     from mjx_pih.deploy import vision
     from mjx_pih.deploy.camera_m import camera_motion_terms
     from mjx_pih.deploy.sim_robot import SimRobot
@@ -88,6 +94,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0,
 
     config = config or CameraConfig()
     robot = SimRobot(EnvConfig(camera=config), seed=seed, shape=shape)
+    detector = vision.detector_for(robot.geometry)
     rng = np.random.default_rng(seed)
     exact = dataclasses.replace(config, pixel_noise_px=0.0, dropout_prob=0.0)
     centre = jnp.array([config.image_width, config.image_height], jnp.float32) / 2
@@ -102,7 +109,7 @@ def image_sign_agreement(n: int = 1000, seed: int = 0,
 
     def frame(tip, hole):
         robot.place_tip(tip)
-        det = vision.detect(robot.grab_image(), tip[2])
+        det = vision.detect(robot.grab_image(), tip[2], detector)
         validity.append((det.valid, bool(model_valid(
             jnp.float32(robot.focal), jnp.asarray(robot.camera_rotation, jnp.float32),
             jnp.asarray(robot.camera_offset, jnp.float32), jnp.asarray(tip, jnp.float32),
@@ -137,7 +144,7 @@ def main(argv=None) -> int:
     parser.add_argument("--draws", type=int, default=20000)
     parser.add_argument("--image-draws", type=int, default=1000,
                         help="draws of the rendered-image case (0: skip it)")
-    parser.add_argument("--shapes", nargs="+", default=["CPSH"], choices=list(SHAPES),
+    parser.add_argument("--shapes", nargs="+", default=["CPSH"], choices=IMAGE_SHAPES,
                         help="simulated robots of the rendered-image case: CPSH's row is "
                              "'images', another shape's 'images_<shape>'")
     parser.add_argument("--commit", default=default_commit())
@@ -152,6 +159,8 @@ def main(argv=None) -> int:
     cases["no_occlusion"] = dataclasses.replace(base, occlusion=False)
     if args.image_draws < 0 or args.draws < 1:
         parser.error("--draws must be >= 1 and --image-draws >= 0")
+    if len(set(args.shapes)) != len(args.shapes):
+        parser.error(f"--shapes names a shape twice: {args.shapes}")
     rows = {name: sign_agreement(cfg, args.draws) for name, cfg in cases.items()}
     for shape in args.shapes if args.image_draws else ():
         rows["images" if shape == "CPSH" else f"images_{shape}"] = image_sign_agreement(

@@ -81,7 +81,7 @@ def main(argv=None) -> int:
                              "(auto: zero for camera-m agents, else skip)")
     parser.add_argument("--shape", default="CPSH",
                         help="the simulated robot's peg and hole (mjx_pih.deploy.shapes; camera "
-                             "m on the square ones, CPSH and CPSH-L)")
+                             "m where the detector finds the hole: CPSH, CPSH-L, GPGH)")
     parser.add_argument("--allow-unsigned", action="store_true",
                         help="run an export of a format before manifests were signed")
     parser.add_argument("--commit", default=default_commit())

@@ -334,7 +334,7 @@ def main(argv=None) -> int:
                              "--seed): a draw of test holes no recipe was chosen on")
     parser.add_argument("--motion", choices=sorted(MOTION_NOTES), default="privileged",
                         help="the actual context's m: the shape's true hole, or camera m from "
-                             "the wrist images (square shapes only)")
+                             "the wrist images (shapes.CAMERA_M: CPSH, CPSH-L, GPGH)")
     parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS),
                         default=DistillConfig.teacher_draws,
                         help="camera m: the teacher's context from all moves with the "

@@ -133,8 +133,13 @@ def rows(index_path: str = INDEX) -> list[dict]:
         if row.get("format") not in FORMATS:
             raise RecordError(f"{row['claim']}: format must be one of {FORMATS}")
         files = row["files"] if "files" in row else [row["file"]]
-        if not (isinstance(files, list) and files) or ("files" in row and "file" in row):
-            raise RecordError(f"{row['claim']}: give one 'file' or a non-empty 'files' list")
+        if (not (isinstance(files, list) and files) or ("files" in row and "file" in row)
+                or len(set(files)) != len(files)):
+            raise RecordError(f"{row['claim']}: give one 'file' or a non-empty 'files' list "
+                              "of distinct files")
+        if "files" in row and "device_from" in row:
+            raise RecordError(f"{row['claim']}: 'files' rows name their devices themselves; "
+                              "drop 'device_from'")
         groups, sources = [], []
         for name in files:
             data = load(os.path.join(here, name))
@@ -160,16 +165,18 @@ def rows(index_path: str = INDEX) -> list[dict]:
 
 
 def _link(row: dict) -> str:
-    """The result file, or the folder that holds all of a row's files."""
+    """The result file; for files of one folder one link to it, labelled ``a{0,1,2}.json``;
+    else a link per file."""
     files = row.get("files", [row.get("file")])
-    if len(files) == 1:
-        return f"[{os.path.basename(files[0])}](benchmarks/results/record/{files[0]})"
-    folder = os.path.commonpath(files)
-    names = [os.path.relpath(f, folder) for f in files]
+    folders = {os.path.dirname(f) for f in files}
+    if len(files) == 1 or len(folders) != 1:
+        return ", ".join(f"[{os.path.basename(f)}](benchmarks/results/record/{f})"
+                         for f in files)
+    names = [os.path.basename(f) for f in files]
     head = os.path.commonprefix(names)
     tail = os.path.commonprefix([n[len(head):][::-1] for n in names])[::-1]
     label = f"{head}{{{','.join(n[len(head):len(n) - len(tail)] for n in names)}}}{tail}"
-    return f"[{label}](benchmarks/results/record/{folder}/)"
+    return f"[{label}](benchmarks/results/record/{folders.pop()}/)"
 
 
 def table(records: list[dict]) -> str:

@@ -79,3 +79,15 @@ def test_camera_signs_do_not_need_calibration(focal):
     # The same rule works at both ends of the (unknown) focal-length range.
     agreement, _ = _agreement(dataclasses.replace(CameraConfig(), focal_px=focal), n=5000)
     assert agreement >= 0.94
+
+
+def test_camera_agreement_refuses_shapes_of_other_sizes_and_repeats():
+    """The image case's moves and camera model are CPSH-sized: CPSH-L is refused by name, and
+    a shape named twice is a clear error, both before any frame is rendered."""
+    from benchmarks import camera_agreement
+
+    with pytest.raises(ValueError, match="CPSH's sizes"):
+        camera_agreement.image_sign_agreement(1, shape="CPSH-L")
+    for argv in (["--shapes", "CPSH-L"], ["--shapes", "GPGH", "GPGH"]):
+        with pytest.raises(SystemExit):
+            camera_agreement.main([*argv, "--draws", "1", "--out", "/dev/null"])

@@ -23,7 +23,8 @@ def test_every_index_row_resolves_in_its_file(records):
     for r in records:
         values = r["value"] if isinstance(r["value"], list) else [r["value"]]
         assert all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values), r
-        assert r["device"] != "?" and r["commit"] != "?", r["claim"]
+        # a row over several files joins theirs: every file must name its own
+        assert "?" not in r["device"].split(" + ") + r["commit"].split(" + "), r["claim"]
 
 
 def test_readme_table_is_the_rendered_record(records):
@@ -111,6 +112,13 @@ def test_a_row_over_several_files_reads_each_and_shows_them_file_by_file(tmp_pat
     assert out["measured"] == "50.0 % / 25.0 %, 100.0 % / 75.0 %"
     assert out["device"] == "dev0 + dev1" and out["command"] == ["cmd 0", "cmd 1"]
     assert "[s{0,1}.json](benchmarks/results/record/d/)" in record.table([out])
-    (tmp_path / "index.json").write_text(json.dumps({"rows": [{**row, "file": "d/s0.json"}]}))
-    with pytest.raises(record.RecordError, match="one 'file' or a non-empty 'files'"):
-        record.rows(str(tmp_path / "index.json"))
+    for bad, message in (({"file": "d/s0.json"}, "one 'file' or a non-empty 'files'"),
+                         ({"files": ["d/s0.json", "d/s0.json"]}, "distinct files"),
+                         ({"device_from": ["d/s0.json"]}, "drop 'device_from'")):
+        (tmp_path / "index.json").write_text(json.dumps({"rows": [{**row, **bad}]}))
+        with pytest.raises(record.RecordError, match=message):
+            record.rows(str(tmp_path / "index.json"))
+    # files of two folders: a link each
+    assert record._link({"files": ["a/x.json", "b/x.json"]}) == (
+        "[x.json](benchmarks/results/record/a/x.json), "
+        "[x.json](benchmarks/results/record/b/x.json)")
