@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 
@@ -39,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import record
 from benchmarks.common import (
     check_at_least,
     check_exports,
@@ -321,11 +321,6 @@ def parse_sweep(items, base: OODConfig) -> list[OODConfig]:
 METHOD_KEYS = ("ascent", "sweep", "plain", "reach")
 
 
-def load_result(path: str) -> dict:
-    with open(path) as f:
-        return json.load(f)
-
-
 def merge_results(results: list[dict], names: list[str]) -> dict:
     """One result from several runs of the same exports and holes, each method from the run
     that measured it; runs of other exports or holes, or a method in two runs, are refused."""
@@ -449,7 +444,7 @@ def main(argv=None) -> None:
         if args.exports or args.out or not args.plot:
             parser.error("--plot-from takes result files and --plot, not exports or --out")
         try:
-            merged = merge_results([load_result(f) for f in args.plot_from], args.plot_from)
+            merged = merge_results([record.load(f) for f in args.plot_from], args.plot_from)
         except (OSError, ValueError) as err:
             parser.error(str(err))
         if not any("ascent" in a for a in merged["agents"]):

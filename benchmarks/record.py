@@ -156,8 +156,7 @@ def rows(index_path: str = INDEX) -> list[dict]:
         device, commit = (" + ".join(dict.fromkeys(d.get(k, "?") for d in sources))
                           for k in ("device", "commit"))
         commands = [d.get("command", "?") for d in sources]
-        measured = (fmt(value, row["format"]) if len(files) == 1 else
-                    ", ".join(fmt(g[0] if len(g) == 1 else g, row["format"]) for g in groups))
+        measured = ", ".join(fmt(g[0] if len(g) == 1 else g, row["format"]) for g in groups)
         out.append({**row, "value": value, "measured": measured, "device": device,
                     "commit": commit,
                     "command": commands[0] if len(commands) == 1 else commands})
