@@ -6,8 +6,8 @@ For each ``--shapes`` S (GPGH, GPCS; CPSH works too) the CPSH-meta-trained expor
 collects the actual context (o, a, o′, m) and the alternative (o, a, o′, f) per task
 (``mjx_pih.deploy.collect``: z ~ prior, then z ~ the teacher's posterior; actions sampled by
 the NumPy runner). m is the privileged m from S's true hole by default; ``--motion camera``
-takes camera m from the wrist images, as the paper did, on the scenes with a hole the image
-detector finds (``shapes.CAMERA_M``: CPSH, CPSH-L, GPGH; not GPCS's shaft), the moves whose features were missed handled
+takes camera m from the wrist images, as the paper did (``mjx_pih.deploy.vision``: the hole,
+or GPCS's shaft), the moves whose features were missed handled
 as deployment handles them for the teacher (``session.missed_m_for``). A fresh F/T encoder
 is trained on those buffers (``mjx_pih.pearl.distill.train_from_buffers``: Σ_tasks
 KL(teacher ‖ student)) and written as a force export. ``mjx-pih-deploy EXPORT --shape S`` (the user's command) then runs
@@ -73,7 +73,7 @@ from mjx_pih.deploy.collect import (
 )
 from mjx_pih.deploy.runner import PearlPolicy
 from mjx_pih.deploy.session import missed_m_for
-from mjx_pih.deploy.shapes import CAMERA_M, SHAPES
+from mjx_pih.deploy.shapes import SHAPES
 from mjx_pih.deploy.sim_robot import SimRobot
 from mjx_pih.env import PegInHoleEnv
 from mjx_pih.export import export_params, load_export
@@ -334,7 +334,7 @@ def main(argv=None) -> int:
                              "--seed): a draw of test holes no recipe was chosen on")
     parser.add_argument("--motion", choices=sorted(MOTION_NOTES), default="privileged",
                         help="the actual context's m: the shape's true hole, or camera m from "
-                             "the wrist images (shapes.CAMERA_M: CPSH, CPSH-L, GPGH)")
+                             "the wrist images")
     parser.add_argument("--teacher-draws", choices=list(TEACHER_DRAWS),
                         default=DistillConfig.teacher_draws,
                         help="camera m: the teacher's context from all moves with the "
@@ -366,11 +366,6 @@ def main(argv=None) -> int:
                          "a round takes the same number of moves on every hole")
     if not args.lr > 0:
         parser.error("--lr must be > 0")
-    if args.motion == "camera":
-        unseen = [s for s in args.shapes if not isinstance(SHAPES[s], CAMERA_M)]
-        if unseen:
-            parser.error(f"--motion camera needs a hole the image detector finds; "
-                         f"{unseen} have none (use --motion privileged)")
     header = run_header("distill_shapes", "benchmarks.distill_shapes", argv, args.commit)
     try:
         results = run(args)

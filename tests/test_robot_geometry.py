@@ -41,12 +41,19 @@ def test_default_geometry_is_the_scene_and_the_old_detector():
     other = RobotGeometry(peg_size_mm=6.0, hole_size_mm=9.0, tip_depth_mm=80.0)
     assert vision.detector_for(other).hole_over_peg == pytest.approx(1.5)
     assert vision.detector_for(other).nominal_tip_depth == pytest.approx(0.08)
+    assert vision.detector_for(geometry).shaft_over_peg == 0.0  # an opening
+    shaft = RobotGeometry(shaft_radius_mm=4.0, peg_outer_radius_mm=8.0, peg_length_mm=20.0)
+    assert vision.detector_for(shaft).shaft_over_peg == pytest.approx(0.5)
+    assert vision.detector_for(shaft).peg_length == pytest.approx(0.02)
 
 
 @pytest.mark.parametrize("fields, word", [
     ({"peg_size_mm": -1.0}, "peg_size_mm"), ({"hole_size_mm": float("nan")}, "hole_size_mm"),
     ({"hole_size_mm": 9.0}, "exceed"), ({"success_depth_mm": 12.0}, "success_depth_mm"),
-    ({"tip_beyond_edge": 1.5}, "tip_beyond_edge"), ({"tip_depth_mm": "130"}, "tip_depth_mm")])
+    ({"tip_beyond_edge": 1.5}, "tip_beyond_edge"), ({"tip_depth_mm": "130"}, "tip_depth_mm"),
+    ({"peg_length_mm": 130.0}, "peg_length_mm"), ({"shaft_radius_mm": 4.0}, "go together"),
+    ({"shaft_radius_mm": 8.0, "peg_outer_radius_mm": 7.5}, "shaft_radius_mm=8.0"),
+    ({"shaft_radius_mm": -4.0, "peg_outer_radius_mm": 7.5}, "shaft_radius_mm")])
 def test_bad_geometry_is_refused_by_name(fields, word):
     with pytest.raises(ValueError, match=word):
         RobotGeometry(**fields)

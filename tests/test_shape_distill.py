@@ -99,10 +99,6 @@ def test_collection_refuses_camera_m_without_a_camera_and_an_unknown_motion(teac
         collect_adaptive(teacher, robot, TASKS, 2 * 30, motion="camera")
     with pytest.raises(ValueError, match="motion must be one of"):
         collect_on_robot(teacher, robot, TASKS, SAMPLES, motion="image")
-    shaft = SimRobot(env_config, render=False, shape="GPCS")
-    shaft.sensors = frozenset({"camera", "force"})
-    with pytest.raises(ValueError, match="a hole the image detector finds"):
-        collect_on_robot(teacher, shaft, TASKS, SAMPLES, motion="camera")
 
 
 class _BlindCamera:
@@ -345,17 +341,6 @@ def test_distill_shapes_refuses_a_round_that_does_not_split_over_the_holes(capsy
                              "--posterior-episodes", "0", "--dagger-samples", "1000", "1010"])
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and "--dagger-samples 1010" in err and "--tasks 40" in err
-
-
-def test_distill_shapes_refuses_camera_m_on_a_shaft(capsys):
-    """The detector finds holes, not GPCS's shaft: camera m there is refused before any work."""
-    from benchmarks import distill_shapes
-
-    with pytest.raises(SystemExit) as exit_:
-        distill_shapes.main(["--export", EXPORT, "--shapes", "CPSH", "GPGH", "GPCS",
-                             "--motion", "camera"])
-    err = capsys.readouterr().err
-    assert exit_.value.code == 2 and "['GPCS']" in err and "--motion privileged" in err
 
 
 def test_dagger_rounds_keep_the_order_and_drop_empty_rounds():

@@ -182,7 +182,7 @@ def test_bad_shapes_are_clear_errors():
         shapes.scene_model(small, "GPGH")
 
 
-def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
+def test_deploy_cli_runs_the_shaft_with_camera_m_and_privileged_m(tmp_path):
     import json
 
     import jax
@@ -201,9 +201,6 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
                        context_size(ENV.obs_size, ENV.action_size))
     export_params(params, pearl, ENV, str(tmp_path / "mp"))
     made = []
-    # the camera's detector finds holes, not GPCS's shaft: refused before any robot is made
-    assert main([str(tmp_path / "mp"), "--shape", "GPCS", "--quiet"],
-                make_robot=lambda *a: made.append(a)) == 2 and made == []
 
     def make_robot(env_config, seed, shape="CPSH"):
         made.append(shape)
@@ -216,6 +213,12 @@ def test_deploy_cli_runs_a_shape_with_privileged_m(tmp_path):
     summary = json.loads(out.read_text())
     assert summary["shape"] == "GPCS" and len(summary["per_episode"]) == 1
     assert summary["device"] == "cpu" and summary["command"].startswith("mjx-pih-deploy ")
+    # camera m from the shaft's detector
+    code = main([str(tmp_path / "mp"), "--shape", "GPCS", "--episodes", "1", "--steps", "3",
+                 "--quiet", "--out", str(tmp_path / "camera.json")], make_robot=make_robot)
+    summary = json.loads((tmp_path / "camera.json").read_text())
+    assert code == 0 and summary["motion"] == "camera"
+    assert summary["robot_geometry"]["shaft_radius_mm"] == shapes.GPCS().shaft_radius_mm
 
 
 def test_capture_benchmark_counts_outcomes():

@@ -312,3 +312,58 @@ def test_training_camera_model_sees_what_the_detector_sees():
     row = image_sign_agreement(n=30, seed=5)
     assert row["validity_match"] >= 0.8, row
     assert abs(row["model_valid"] - row["image_valid"]) <= 0.15, row
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_shaft_detector_matches_projections(seed):
+    """GPCS: the shaft's top (seen beside the hollow peg and through its bore) is found at its
+    true projection, from a radius scaled off the peg silhouette; a shaft the peg hides is not
+    found."""
+    robot = SimRobot(ENV, seed=20 + seed, shape="GPCS")
+    detector = vision.detector_for(robot.geometry)
+    assert detector.shaft_over_peg > 0
+    rng = np.random.default_rng(seed)
+    errors = []
+    for _ in range(10):
+        task = np.array([*rng.uniform(-4, 4, 2) * MM, 0.0])
+        robot.reset(task)
+        tip = np.array([*(task[:2] + rng.uniform(-6, 6, 2) * MM), rng.uniform(1, 10) * MM])
+        robot.place_tip(tip)
+        det = vision.detect(robot.grab_image(), tip[2], detector)
+        if det.valid:
+            errors.append(np.linalg.norm(det.hole - robot.true_projection(robot.hole_top_world())))
+    assert len(errors) >= 6, errors
+    assert np.median(errors) < 1.5 and max(errors) < 4.0, errors
+    robot.reset(np.zeros(3))
+    robot.place_tip(np.array([9 * MM, 9 * MM, 40 * MM]))  # the shaft far behind the peg:
+    far = vision.detect(robot.grab_image(), 40 * MM, detector)  # beside it on the plate
+    assert far.valid
+    # the plain opening detector does not take the shaft's disc for a hole
+    assert not vision.detect(robot.grab_image(), 40 * MM).valid
+
+
+@pytest.mark.slow  # renders ~120 frames
+def test_shaft_m_signs_agree_with_privileged():
+    """Camera m on GPCS: the signs of its x / y terms agree with privileged m on random moves
+    (``benchmarks.camera_agreement --shapes GPCS`` at scale)."""
+    robot = SimRobot(ENV, seed=3, shape="GPCS")
+    detector = vision.detector_for(robot.geometry)
+    rng = np.random.default_rng(3)
+    agree = covered = 0
+    for _ in range(60):
+        hole = np.array([*rng.uniform(-4, 4, 2) * MM, 0.0])
+        robot.reset(hole)
+        tip = hole + np.array([*rng.uniform(-6, 6, 2) * MM, rng.uniform(0.1, 10) * MM])
+        move = np.array([*rng.uniform(-2, 2, 2) * MM, 0.0])
+        dets = []
+        for pose in (tip, tip + move):
+            robot.place_tip(pose)
+            dets.append(vision.detect(robot.grab_image(), pose[2], detector))
+        cam = camera_motion_terms(*dets, tip, tip + move, -ENV.hole_depth_mm * MM)
+        priv = np.asarray(motion_to_hole_axes(tip, tip + move, hole))
+        for ax in range(2):
+            if abs(move[ax]) > 0.5 * MM and cam[ax] != 0:
+                covered += 1
+                agree += np.sign(cam[ax]) == np.sign(priv[ax])
+    assert covered >= 50
+    assert agree / covered >= 0.9, (agree, covered)

@@ -104,9 +104,9 @@ def test_bad_square_pegs_are_clear_errors():
         shapes.scene_model(ENV, shallow)
 
 
-def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path, capsys):
-    """``--shape CPSH-L`` is a square hole: camera m runs there (GPCS's shaft needs
-    privileged m), and the summary holds the scene's geometry."""
+def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path):
+    """``--shape CPSH-L`` is a square hole: camera m runs there, and the summary holds the
+    scene's geometry."""
     out = tmp_path / "deploy.json"
     rc = cli.main([camera_export, "--shape", "CPSH-L", "--episodes", "1", "--steps", "4",
                    "--quiet", "--out", str(out)])
@@ -115,8 +115,6 @@ def test_deploy_cli_runs_the_second_scene_with_camera_m(camera_export, tmp_path,
     assert summary["shape"] == "CPSH-L" and summary["motion"] == "camera"
     assert summary["robot_geometry"] == dataclasses.asdict(
         SimRobot(ENV, render=False, shape="CPSH-L").geometry)
-    assert cli.main([camera_export, "--shape", "GPCS", "--quiet"]) == 2
-    assert "not this shape's shaft" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # renders ~100 frames per scene

@@ -167,9 +167,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     from mjx_pih.deploy import shapes
 
     parser.add_argument("--shape", choices=list(shapes.SHAPES), default="CPSH",
-                        help="the simulated robot's peg and hole (mjx_pih.deploy.shapes); "
-                             "the camera's detector finds a hole, not GPCS's shaft, so GPCS "
-                             "needs --privileged-m")
+                        help="the simulated robot's peg and hole (mjx_pih.deploy.shapes)")
     parser.add_argument("--out", default=None, help="write the summary JSON here")
     parser.add_argument("--force", action="store_true", help="replace an existing --out file")
     parser.add_argument("--allow-unsigned", action="store_true",
@@ -333,12 +331,6 @@ def main(argv=None, make_robot=None) -> int:
                 0 <= ft_tare <= MAX_TARE):
             raise ValueError(f"the export's ft_tare must be an integer in [0, {MAX_TARE}], got "
                              f"{ft_tare!r}")
-        from mjx_pih.deploy import shapes
-
-        seen = isinstance(shapes.SHAPES[args.shape], shapes.CAMERA_M)
-        if camera and not (seen or args.privileged_m):
-            raise ValueError(f"--shape {args.shape}: camera m detects a hole, not this "
-                             "shape's shaft; add --privileged-m (or deploy an F/T export)")
         ood_config = None
         if args.ood:  # every OOD setting checked here, before the robot exists
             ood_config, tasks = _ood_setup(args, manifest)

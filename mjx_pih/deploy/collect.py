@@ -12,8 +12,7 @@ its task (``context_batch`` actual-context transitions drawn from the task's pri
 m is, by ``motion``, the privileged m from the robot's true hole (``privileged_motion_terms``,
 summed over axes, as the env's ``motion_to_hole``; a simulated robot) or camera m from the
 wrist images before and after each move (``session.CameraSense``), as the paper collected on
-its real robot. The image detector finds a hole, not a shaft, so camera m is for CPSH, CPSH-L
-and GPGH (``shapes.CAMERA_M``). A move whose features were missed is handled as deployment handles it
+its real robot (the detector finds a hole, or GPCS's shaft: ``vision``). A move whose features were missed is handled as deployment handles it
 for this teacher (``session.missed_m_for``): for a teacher trained on privileged m it has no
 camera m, stays in the alternative context (f is read every move) and is marked unknown in
 ``RobotCollection.known``, so the teacher's posteriors leave it out; a camera-m teacher was
@@ -282,12 +281,6 @@ def _check_robot(robot, motion: str) -> None:
     if motion == "camera" and "camera" not in robot.sensors:
         raise ValueError(f"motion='camera' needs the robot's wrist camera; robot "
                          f"{type(robot).__name__} has sensors {sorted(robot.sensors)}")
-    shape = getattr(robot, "shape", None)  # a simulated robot names its scene
-    if motion == "camera" and shape is not None:
-        from mjx_pih.deploy.shapes import CAMERA_M  # mujoco: only where a simulator is
-        if not isinstance(shape, CAMERA_M):
-            raise ValueError(f"motion='camera' needs a hole the image detector finds; "
-                             f"this robot's shape is {type(shape).__name__}")
     if motion == "privileged" and not hasattr(robot, "privileged_motion_terms"):
         raise ValueError(f"robot {type(robot).__name__} has no privileged_motion_terms: "
                          "privileged m needs the true hole (a simulated robot); "

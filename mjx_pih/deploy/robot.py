@@ -27,7 +27,8 @@ class RobotGeometry:
     are this project's CPSH scene (``from_env_config(EnvConfig())``, but for its tip rule of
     0.499, here the square-on 0.5).
 
-    A square peg tip and a square hole. The camera values are what the image detector
+    A square peg tip and a square hole, or a hollow peg over a shaft (``shaft_radius_mm``;
+    the square's sizes then serve only the opening's detector). The camera values are what the image detector
     (``vision.detector_for``) needs; none of them calibrates the camera."""
 
     peg_size_mm: float = 10.0
@@ -44,10 +45,25 @@ class RobotGeometry:
     """The tip centre's pixel lies this many edge lengths beyond the midpoint of the peg
     outline's lowest edge, towards the peg: 0.5 when the tip is seen square-on (camera high
     above it), less when the camera sits close behind the peg and sees the tip foreshortened."""
+    peg_length_mm: float = 30.0
+    """Length of the peg: its top face, the silhouette's rim seen from above, is this far
+    above the tip (scales the shaft's expected radius)."""
+    shaft_radius_mm: float | None = None
+    """None: the hole is an opening in the plate. A radius: a hollow peg goes over a shaft of
+    this radius (GPCS), and the detector finds the shaft's top (``vision``)."""
+    peg_outer_radius_mm: float | None = None
+    """With a shaft: the peg outline's largest distance from its axis (the silhouette's
+    radius), against which the shaft's radius is measured in the image."""
 
     def __post_init__(self):
+        if (self.shaft_radius_mm is None) != (self.peg_outer_radius_mm is None):
+            raise ValueError("RobotGeometry: shaft_radius_mm and peg_outer_radius_mm go "
+                             "together (a shaft target needs both), got "
+                             f"{self.shaft_radius_mm!r} and {self.peg_outer_radius_mm!r}")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
+            if value is None and field.name in ("shaft_radius_mm", "peg_outer_radius_mm"):
+                continue
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value <= 0):
                 raise ValueError(f"RobotGeometry.{field.name} must be a finite number > 0, "
@@ -58,6 +74,14 @@ class RobotGeometry:
         if not self.success_depth_mm < self.hole_depth_mm:
             raise ValueError(f"RobotGeometry.success_depth_mm={self.success_depth_mm} must be "
                              f"below hole_depth_mm={self.hole_depth_mm}")
+        if not self.peg_length_mm < self.tip_depth_mm:
+            raise ValueError(f"RobotGeometry.peg_length_mm={self.peg_length_mm} must be below "
+                             f"tip_depth_mm={self.tip_depth_mm} (the camera sits above the peg)")
+        if self.shaft_radius_mm is not None and not (
+                self.shaft_radius_mm < self.peg_outer_radius_mm):
+            raise ValueError(f"RobotGeometry.shaft_radius_mm={self.shaft_radius_mm} must be "
+                             f"below peg_outer_radius_mm={self.peg_outer_radius_mm} (the "
+                             "hollow peg goes over the shaft)")
         if not self.tip_beyond_edge <= 1.0:
             raise ValueError(f"RobotGeometry.tip_beyond_edge must be in (0, 1] edge lengths, "
                              f"got {self.tip_beyond_edge}")
@@ -70,7 +94,8 @@ class RobotGeometry:
                    hole_size_mm=env.peg_size_mm + 2 * env.clearance_mm,
                    hole_depth_mm=env.hole_depth_mm, success_depth_mm=env.success_depth_mm,
                    tip_depth_mm=env.camera.mount_offset_mm[2],
-                   tip_beyond_edge=tip_rule(env.peg_size_mm, env.camera.mount_offset_mm))
+                   tip_beyond_edge=tip_rule(env.peg_size_mm, env.camera.mount_offset_mm),
+                   peg_length_mm=env.peg_length_mm)
 
 
 def tip_rule(peg_size_mm: float, mount_offset_mm) -> float:

@@ -265,11 +265,6 @@ class GPCS:
 Shape = CPSH | SquarePeg | GPGH | GPCS
 SQUARE = (CPSH, SquarePeg)
 """The square-peg shapes: their scene is the CPSH scene of their sizes."""
-CAMERA_M = (CPSH, SquarePeg, GPGH)
-"""The shapes whose hole the wrist-camera detector finds (``mjx_pih.deploy.vision``: a dark
-opening in the plate), so camera m works on them. On GPGH its signs agree with privileged m
-on 93 % of 1,000 random moves against CPSH's 98 % (GPCS: 53 %, features on 3 % of them;
-``benchmarks.camera_agreement --shapes``): GPCS's shaft is no opening."""
 CPSH_L = SquarePeg("CPSH-L", peg_size_mm=14.0, clearance=0.7, hole_depth_mm=14.0,
                    mount_offset_mm=(0.0, -24.0, 100.0))
 """A second square scene: a larger peg and hole (CPSH's hole / peg ratio 1.1), a deeper

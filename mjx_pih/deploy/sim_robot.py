@@ -14,6 +14,7 @@ Needs mujoco (and the runner needs numpy); not jax.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -60,6 +61,10 @@ class SimRobot:
         # Without a renderer there is no camera: F/T only (``robot.Robot.sensors``).
         self.sensors = frozenset(SENSORS if render else ("force",))
         self.geometry = RobotGeometry.from_env_config(self.config)
+        if isinstance(self.shape, shapes.GPCS):  # the detector's target is the shaft
+            self.geometry = dataclasses.replace(
+                self.geometry, shaft_radius_mm=self.shape.shaft_radius_mm,
+                peg_outer_radius_mm=self.shape.outer_radius_mm(self.config))
         self.task = np.zeros(3)
         self.focal = 0.0
         self.reset(np.zeros(3))

@@ -14,6 +14,12 @@ What is found, from colour and shape alone:
   else from the peg's edge length (hole side / peg side, scaled by the known tip height).
   The hole is detected while rim pixels of both edge directions are visible;
   ``Detection.hole_edges`` says which directions were (``benchmarks.camera_coverage``).
+* **shaft** (GPCS, where the hollow peg goes over a shaft): the shaft's top, a disc brighter
+  than the plate, seen beside the peg and through its bore. Its outline where it borders
+  plate or floor (not the peg: occlusion) is the disc's edge; each edge pixel places the
+  centre one radius along its inward normal, the radius in pixels from the peg silhouette's
+  (shaft radius / peg outer radius, scaled from the peg's top face to the shaft top by the
+  known tip height). ``DetectorConfig.shaft_over_peg`` > 0 selects this target.
 
 The ratio hole side / peg side, the camera's height above the tip and the tip rule are the
 robot's geometry (``detector_for(robot.geometry)``), not constants of one scene. Only the
@@ -50,6 +56,12 @@ class DetectorConfig(NamedTuple):
     hole_over_peg: float = 1.1  # hole side / peg side (11 mm / 10 mm for 0.5 mm clearance)
     nominal_tip_depth: float = 0.13  # camera height above the tip, m (scales the side guess)
     tip_beyond_edge: float = 0.5  # tip centre beyond the lowest edge's midpoint, edge lengths
+    # The target: 0 a dark opening (square hole); > 0 a bright shaft of this radius over the
+    # peg outline's outer radius (``RobotGeometry.shaft_radius_mm``).
+    shaft_over_peg: float = 0.0
+    bright_value: int = 235  # V at or above this is the shaft's top (the plate stays below)
+    peg_length: float = 0.03  # peg length, m: its top face is this far above the tip
+    min_shaft_pixels: int = 5  # shaft edge pixels (not next to the peg) for a detection
 
 
 def _masks(image: np.ndarray, config: DetectorConfig):
@@ -128,9 +140,13 @@ MM = 1e-3
 def detector_for(geometry, base: DetectorConfig = DEFAULT_DETECTOR) -> DetectorConfig:
     """``base`` (colours, thresholds) with a robot's geometry (``robot.RobotGeometry``):
     its hole / peg side ratio, camera height above the tip and tip rule."""
+    shaft = geometry.shaft_radius_mm
     return base._replace(hole_over_peg=geometry.hole_size_mm / geometry.peg_size_mm,
                          nominal_tip_depth=geometry.tip_depth_mm * MM,
-                         tip_beyond_edge=geometry.tip_beyond_edge)
+                         tip_beyond_edge=geometry.tip_beyond_edge,
+                         shaft_over_peg=0.0 if shaft is None
+                         else shaft / geometry.peg_outer_radius_mm,
+                         peg_length=geometry.peg_length_mm * MM)
 
 
 def detect(image: np.ndarray, tip_height: float = 0.0,
@@ -143,15 +159,12 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
     if found is None:
         return empty
     peg_px, peg_angle, peg_edge = found
+    if config.shaft_over_peg > 0:
+        return _shaft(image, peg, peg_px, peg_angle, tip_height, config)
     points, normals = _outline(_largest_component(dark, off_border=True))
     if len(points) == 0:
         return empty._replace(peg=peg_px, peg_angle=peg_angle)
-    near_peg = cv2.dilate(peg, np.ones((2 * config.occlusion_margin_px + 1,) * 2, np.uint8))
-    rim = near_peg[points[:, 1].astype(int), points[:, 0].astype(int)] == 0
-    # Image borders are not rim either.
-    h, w = dark.shape
-    rim &= ((points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1)
-            & (points[:, 1] < h - 2))
+    rim = ~_near_peg(peg, points, config)  # occlusion and image borders are not rim
     points, normals = points[rim], normals[rim]
     if len(points) < config.min_rim_pixels:  # (validity needs that many per direction)
         return empty._replace(peg=peg_px, peg_angle=peg_angle, rim=points)
@@ -184,6 +197,41 @@ def detect(image: np.ndarray, tip_height: float = 0.0,
             centre.append(minus.mean() - side_guess / 2)
     hole_px = centre[0] * e1 + centre[1] * e2
     return Detection(peg_px, hole_px, peg_angle, hole_angle, True, points, found_edges)
+
+
+def _near_peg(peg: np.ndarray, points: np.ndarray, config: DetectorConfig) -> np.ndarray:
+    """Which outline points lie within the occlusion margin of the peg or at the image border
+    (neither is an edge of the target)."""
+    near = cv2.dilate(peg, np.ones((2 * config.occlusion_margin_px + 1,) * 2, np.uint8))
+    h, w = peg.shape
+    u, v = points[:, 0], points[:, 1]
+    border = (u <= 1) | (u >= w - 2) | (v <= 1) | (v >= h - 2)
+    return (near[v.astype(int), u.astype(int)] > 0) | border
+
+
+def _shaft(image, peg, peg_px, peg_angle, tip_height, config: DetectorConfig) -> Detection:
+    """The shaft top's centre (module docstring): every bright region off the peg, its edge
+    pixels away from the peg, each moved one expected radius along its inward normal."""
+    empty = Detection(peg_px, np.zeros(2), peg_angle, 0.0, False, np.zeros((0, 2)))
+    contours, _ = cv2.findContours(peg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    _, peg_radius = cv2.minEnclosingCircle(max(contours, key=cv2.contourArea))
+    # the silhouette's rim is the peg's top face; the shaft top lies the tip height below
+    # the tip
+    depth = config.nominal_tip_depth
+    radius = (peg_radius * config.shaft_over_peg * (depth - config.peg_length)
+              / (depth + max(tip_height, 0.0)))
+    value = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)[..., 2]
+    bright = ((value >= config.bright_value) & (peg == 0)).astype(np.uint8)
+    points, normals = _outline(bright)
+    if len(points) == 0:
+        return empty
+    edge = ~_near_peg(peg, points, config)
+    points, normals = points[edge], normals[edge]
+    if len(points) < config.min_shaft_pixels:
+        return empty._replace(rim=points)
+    # outline pixels lie half a pixel inside the disc's edge
+    centre = (points + (radius - 0.5) * normals).mean(axis=0)
+    return Detection(peg_px, centre, peg_angle, 0.0, True, points, (True, True))
 
 
 def draw(image: np.ndarray, detection: Detection) -> np.ndarray:
