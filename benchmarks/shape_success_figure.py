@@ -52,6 +52,7 @@ OP_X_LIMIT = 500
 REPORT_STEPS = (50, 100, 150, 500, 1000)
 DEFAULT_GLOBS = ("benchmarks/results/record/deployment/deploy_sim_cpsh_seed*.json",
                  "benchmarks/results/record/deployment/deploy_sim_gpgh_seed*.json",
+                 "benchmarks/results/record/deployment/deploy_sim_gpcs_seed*.json",
                  "benchmarks/results/record/deployment/mp_force/*.json",
                  "benchmarks/results/record/deployment/mp_force_camera/*.json",
                  "benchmarks/results/record/deployment/op_sparse/*.json")

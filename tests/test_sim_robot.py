@@ -336,8 +336,23 @@ def test_shaft_detector_matches_projections(seed):
     assert np.median(errors) < 1.5 and max(errors) < 4.0, errors
     robot.reset(np.zeros(3))
     robot.place_tip(np.array([9 * MM, 9 * MM, 40 * MM]))  # the shaft far behind the peg:
-    far = vision.detect(robot.grab_image(), 40 * MM, detector)  # beside it on the plate
+    image = robot.grab_image()
+    far = vision.detect(image, 40 * MM, detector)  # beside it on the plate
     assert far.valid
+    # off the peg (and its occlusion margin) only the shaft's top is as bright as the
+    # threshold: no plate pixel reaches it
+    import cv2
+
+    peg, _ = vision._masks(image, detector)
+    margin = 2 * detector.occlusion_margin_px + 1
+    off_peg = cv2.dilate(peg, np.ones((margin, margin), np.uint8)) == 0
+    value = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)[..., 2]
+    bright = np.argwhere((value >= detector.bright_value) & off_peg)
+    centre = robot.true_projection(robot.hole_top_world())
+    radius_px = robot.focal * robot.shape.shaft_radius_mm * MM / (
+        robot.camera_offset[2] + 40 * MM)
+    assert len(bright) > 10
+    assert np.linalg.norm(bright[:, ::-1] + 0.5 - centre, axis=1).max() < radius_px + 3
     # the plain opening detector does not take the shaft's disc for a hole
     assert not vision.detect(robot.grab_image(), 40 * MM).valid
 
