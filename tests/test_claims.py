@@ -164,6 +164,9 @@ def test_sweep_grid_and_its_errors():
             sweep_points(base, items)
     with pytest.raises(ValueError, match="context_sampling=mixed"):
         sweep_points(PearlConfig(), ["context_mix=1:0:0,0:0:1"])
+    # a pooled encoder never sees the mix: its points are named by what they vary
+    assert [point_name(p) for p in sweep_points(PearlConfig(), ["kl_weight=0.001,0.1"])] == [
+        "kl_weight=0.001", "kl_weight=0.1"]
 
 
 def test_sweep_table_prints_each_point_and_instance(capsys):

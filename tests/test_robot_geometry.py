@@ -51,12 +51,21 @@ def test_default_geometry_is_the_scene_and_the_old_detector():
     ({"peg_size_mm": -1.0}, "peg_size_mm"), ({"hole_size_mm": float("nan")}, "hole_size_mm"),
     ({"hole_size_mm": 9.0}, "exceed"), ({"success_depth_mm": 12.0}, "success_depth_mm"),
     ({"tip_beyond_edge": 1.5}, "tip_beyond_edge"), ({"tip_depth_mm": "130"}, "tip_depth_mm"),
-    ({"peg_length_mm": 130.0}, "peg_length_mm"), ({"shaft_radius_mm": 4.0}, "go together"),
+    ({"peg_length_mm": 130.0, "shaft_radius_mm": 4.0, "peg_outer_radius_mm": 7.5},
+     "peg_length_mm"), ({"shaft_radius_mm": 4.0}, "go together"),
     ({"shaft_radius_mm": 8.0, "peg_outer_radius_mm": 7.5}, "shaft_radius_mm=8.0"),
     ({"shaft_radius_mm": -4.0, "peg_outer_radius_mm": 7.5}, "shaft_radius_mm")])
 def test_bad_geometry_is_refused_by_name(fields, word):
     with pytest.raises(ValueError, match=word):
         RobotGeometry(**fields)
+
+
+def test_a_camera_below_the_peg_top_is_refused_only_for_a_shaft():
+    """The peg length scales only the shaft's radius: an opening's robot may mount its camera
+    lower than the peg is long."""
+    assert RobotGeometry(tip_depth_mm=25.0).peg_length_mm == 30.0
+    with pytest.raises(ValueError, match="for a shaft target"):
+        RobotGeometry(tip_depth_mm=25.0, shaft_radius_mm=4.0, peg_outer_radius_mm=7.5)
 
 
 def _errors(robot, config, frames=30, seed=0):

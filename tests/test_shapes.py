@@ -214,11 +214,24 @@ def test_deploy_cli_runs_the_shaft_with_camera_m_and_privileged_m(tmp_path):
     assert summary["shape"] == "GPCS" and len(summary["per_episode"]) == 1
     assert summary["device"] == "cpu" and summary["command"].startswith("mjx-pih-deploy ")
     # camera m from the shaft's detector
-    code = main([str(tmp_path / "mp"), "--shape", "GPCS", "--episodes", "1", "--steps", "3",
+    code = main([str(tmp_path / "mp"), "--shape", "GPCS", "--episodes", "1", "--steps", "10",
                  "--quiet", "--out", str(tmp_path / "camera.json")], make_robot=make_robot)
     summary = json.loads((tmp_path / "camera.json").read_text())
-    assert code == 0 and summary["motion"] == "camera"
+    assert code == 0 and summary["motion"] == "camera" and summary["detected_fraction"] > 0
     assert summary["robot_geometry"]["shaft_radius_mm"] == shapes.GPCS().shaft_radius_mm
+
+
+def test_camera_m_of_a_yaw_export_is_refused_on_the_shaft():
+    """A round shaft has no edge to measure yaw by: camera m of a yaw export is refused there,
+    and a position export's is not."""
+    from mjx_pih.deploy.session import CameraSense, TrialSetup
+
+    robot = SimRobot(ENV, render=False, shape="GPCS")
+    yaw = TrialSetup(50, 5 * MM, -10 * MM, np.zeros(4), 0.01)
+    with pytest.raises(ValueError, match="round shaft"):
+        CameraSense(robot, yaw, "camera", "skip")
+    CameraSense(robot, yaw._replace(start=np.zeros(3), yaw_scale=None), "camera", "skip")
+    CameraSense(robot, yaw, "privileged", "skip")  # the true hole's m needs no edge
 
 
 def test_capture_benchmark_counts_outcomes():

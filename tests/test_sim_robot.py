@@ -317,8 +317,8 @@ def test_training_camera_model_sees_what_the_detector_sees():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_shaft_detector_matches_projections(seed):
     """GPCS: the shaft's top (seen beside the hollow peg and through its bore) is found at its
-    true projection, from a radius scaled off the peg silhouette; a shaft the peg hides is not
-    found."""
+    true projection, from a radius scaled off the peg silhouette; off the peg nothing but the
+    shaft's top is as bright as the detector's threshold."""
     robot = SimRobot(ENV, seed=20 + seed, shape="GPCS")
     detector = vision.detector_for(robot.geometry)
     assert detector.shaft_over_peg > 0
@@ -334,13 +334,27 @@ def test_shaft_detector_matches_projections(seed):
             errors.append(np.linalg.norm(det.hole - robot.true_projection(robot.hole_top_world())))
     assert len(errors) >= 6, errors
     assert np.median(errors) < 1.5 and max(errors) < 4.0, errors
+    for tip in ([9 * MM, 9 * MM, 40 * MM], [-12 * MM, 6 * MM, 20 * MM], [0.0, 12 * MM, 30 * MM]):
+        robot.reset(np.zeros(3))
+        robot.place_tip(np.array(tip))  # the shaft beside the peg, on the plate
+        image = robot.grab_image()
+        far = vision.detect(image, tip[2], detector)
+        centre = robot.true_projection(robot.hole_top_world())
+        assert far.valid and np.linalg.norm(far.hole - centre) < 2.0, (tip, far.hole, centre)
+        _assert_only_the_shaft_is_bright(robot, image, detector, centre, tip[2])
+    assert not vision.detect(image, tip[2]).valid  # the opening detector finds no hole there
+    # a shaft 12 mm ahead of a peg 30 mm up lies behind the peg's silhouette: not found
     robot.reset(np.zeros(3))
-    robot.place_tip(np.array([9 * MM, 9 * MM, 40 * MM]))  # the shaft far behind the peg:
+    robot.place_tip(np.array([5 * MM, -12 * MM, 30 * MM]))
     image = robot.grab_image()
-    far = vision.detect(image, 40 * MM, detector)  # beside it on the plate
-    assert far.valid
-    # off the peg (and its occlusion margin) only the shaft's top is as bright as the
-    # threshold: no plate pixel reaches it
+    peg, _ = vision._masks(image, detector)
+    u, v = robot.true_projection(robot.hole_top_world()).astype(int)
+    assert peg[v, u] and not vision.detect(image, 30 * MM, detector).valid
+
+
+def _assert_only_the_shaft_is_bright(robot, image, detector, centre, height):
+    """Off the peg (and its occlusion margin) only the shaft's top reaches the detector's
+    threshold: no plate pixel does."""
     import cv2
 
     peg, _ = vision._masks(image, detector)
@@ -348,13 +362,10 @@ def test_shaft_detector_matches_projections(seed):
     off_peg = cv2.dilate(peg, np.ones((margin, margin), np.uint8)) == 0
     value = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)[..., 2]
     bright = np.argwhere((value >= detector.bright_value) & off_peg)
-    centre = robot.true_projection(robot.hole_top_world())
     radius_px = robot.focal * robot.shape.shaft_radius_mm * MM / (
-        robot.camera_offset[2] + 40 * MM)
+        robot.camera_offset[2] + height)
     assert len(bright) > 10
     assert np.linalg.norm(bright[:, ::-1] + 0.5 - centre, axis=1).max() < radius_px + 3
-    # the plain opening detector does not take the shaft's disc for a hole
-    assert not vision.detect(robot.grab_image(), 40 * MM).valid
 
 
 @pytest.mark.slow  # renders ~120 frames

@@ -74,9 +74,10 @@ class RobotGeometry:
         if not self.success_depth_mm < self.hole_depth_mm:
             raise ValueError(f"RobotGeometry.success_depth_mm={self.success_depth_mm} must be "
                              f"below hole_depth_mm={self.hole_depth_mm}")
-        if not self.peg_length_mm < self.tip_depth_mm:
+        if self.shaft_radius_mm is not None and not self.peg_length_mm < self.tip_depth_mm:
             raise ValueError(f"RobotGeometry.peg_length_mm={self.peg_length_mm} must be below "
-                             f"tip_depth_mm={self.tip_depth_mm} (the camera sits above the peg)")
+                             f"tip_depth_mm={self.tip_depth_mm} for a shaft target (its scale "
+                             "is taken at the peg's top face, below the camera)")
         if self.shaft_radius_mm is not None and not (
                 self.shaft_radius_mm < self.peg_outer_radius_mm):
             raise ValueError(f"RobotGeometry.shaft_radius_mm={self.shaft_radius_mm} must be "

@@ -371,6 +371,10 @@ class CameraSense:
     robot."""
 
     def __init__(self, robot, setup: TrialSetup, motion: str, missed: str):
+        if (motion == "camera" and setup.yaw_scale is not None
+                and robot.geometry.shaft_radius_mm is not None):
+            raise ValueError("camera m of a yaw export needs a hole edge to measure yaw by; "
+                             "a round shaft has none (deploy a position export, or F/T)")
         self.robot, self.setup, self.motion, self.missed = robot, setup, motion, missed
         self.detector = vision.detector_for(robot.geometry)
         simulated = hasattr(robot, "privileged_motion_terms")  # ground truth, for diagnosis

@@ -610,9 +610,12 @@ SWEEPABLE = ("kl_weight", "context_mix")
 
 
 def point_name(point: PearlConfig) -> str:
-    """A sweep point's name: its swept values, e.g. ``kl_weight=0.01,context_mix=0.5:0:0.5``."""
+    """A sweep point's name: its swept values, e.g. ``kl_weight=0.01,context_mix=0.5:0:0.5``
+    (the mix only where the encoder trains on it: ``context_sampling="mixed"``)."""
     parts = []
     for field in SWEEPABLE:
+        if field == "context_mix" and point.context_sampling != "mixed":
+            continue
         value = getattr(point, field)
         text = ":".join(f"{x:.3g}" for x in value) if field == "context_mix" else f"{value:g}"
         parts.append(f"{field}={text}")
