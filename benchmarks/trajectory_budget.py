@@ -8,6 +8,8 @@ per mode), success within k trajectories for k = 1..``--trajectories`` (a failed
 runs the full episode, so k trajectories are k · episode length steps), beside
 single-transition adaptation over the same steps (``--modes``); and each mode's last
 posterior σ. On a CPU, a subset (``--train-tasks``, ``--trials``) keeps it to minutes.
+``--prior-segments 0 10`` runs trajectory mode as PEARL does (0: one z ~ prior for the first
+trajectory) and with a new z ~ prior every 10 steps of it (``adapt``'s ``prior_segment``).
 
   python -m benchmarks.trajectory_budget benchmarks/results/record/exports/mp_paper_h100/seed{0,1,2} \\
       --out benchmarks/results/record/comparison/trajectory_budget.json \\
@@ -46,10 +48,17 @@ def within_trajectories(first_success: np.ndarray, episode_length: int,
             for k in range(1, trajectories + 1)]
 
 
+def run_name(mode: str, prior_segment: int | None) -> str:
+    """A run's key in ``modes``: the mode, with ``_seg<k>`` for a prior trajectory in k-step
+    segments (``adaptation.adapt``'s ``prior_segment``)."""
+    return mode if prior_segment is None else f"{mode}_seg{prior_segment}"
+
+
 def measure(export: str, loaded: tuple, train_tasks: int | None, test_tasks: int, trials: int,
-            trajectories: int, modes: list[str], key: jax.Array) -> dict:
+            trajectories: int, modes: list[str], key: jax.Array,
+            prior_segments: tuple = (None,)) -> dict:
     """``modes`` on the first ``train_tasks`` of the export's training tasks (None: all) and
-    ``test_tasks`` fresh ones."""
+    ``test_tasks`` fresh ones; trajectory mode once per ``prior_segments`` value."""
     params, pearl, env_config = loaded
     env = PegInHoleEnv(env_config)
     training = pearl.training_tasks(env_config)
@@ -61,12 +70,15 @@ def measure(export: str, loaded: tuple, train_tasks: int | None, test_tasks: int
     tasks = jnp.asarray(np.concatenate(list(sets.values())), jnp.float32)
     out = {"export": export, "variant": pearl.variant, "episode_length": episode_length,
            "steps": steps, "modes": {}}
-    for mode in modes:
+    runs = [(mode, seg) for mode in modes
+            for seg in (prior_segments if mode == "trajectory" else (None,))]
+    for mode, seg in runs:
         key, k = jax.random.split(key)
         start = time.perf_counter()
         result = jax.block_until_ready(jax.jit(
-            lambda k, mode=mode: adapt(trainer, params, tasks, k, steps, mode,
-                                       trials_per_task=trials))(k))
+            lambda k, mode=mode, seg=seg: adapt(trainer, params, tasks, k, steps, mode,
+                                                trials_per_task=trials,
+                                                prior_segment=seg))(k))
         seconds = time.perf_counter() - start
         first = np.asarray(result.first_success)
         std = np.asarray(result.posterior_std).mean(axis=1)
@@ -79,7 +91,8 @@ def measure(export: str, loaded: tuple, train_tasks: int | None, test_tasks: int
                                  first[rows], episode_length, trajectories),
                              "posterior_std_mean": float(std[rows].mean())}
             row += n
-        out["modes"][mode] = {**per_set, "rollout_s_with_compile": seconds}
+        out["modes"][run_name(mode, seg)] = {**per_set, "prior_segment": seg,
+                                             "rollout_s_with_compile": seconds}
     return out
 
 
@@ -92,9 +105,8 @@ def plot(result: dict, path: str) -> None:
     for ax, name in zip(axes, ("train", "test"), strict=True):
         for agent in result["agents"]:
             label = os.path.basename(agent["export"].rstrip("/"))
-            for mode, style in (("trajectory", "o-"), ("single", "s--")):
-                if mode not in agent["modes"]:
-                    continue
+            for mode in agent["modes"]:
+                style = "s--" if mode == "single" else "o-" if mode == "trajectory" else "^:"
                 curve = agent["modes"][mode][name]["within_trajectories"]
                 ax.plot(range(1, len(curve) + 1), [100 * c for c in curve], style, ms=3,
                         label=f"{label}, {mode}")
@@ -120,6 +132,9 @@ def main(argv=None) -> None:
                         help="the first N of the export's training tasks (default: all)")
     parser.add_argument("--test-tasks", type=int, default=16)
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--prior-segments", nargs="+", type=int, default=[0],
+                        help="trajectory mode once per value: a new z ~ prior every K steps "
+                             "of the first trajectory (0: one z, PEARL's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--commit", default=default_commit())
     parser.add_argument("--out", required=True)
@@ -128,6 +143,10 @@ def main(argv=None) -> None:
     check_at_least(parser, args, 1, "trajectories", "trials", "test_tasks")
     if args.train_tasks is not None:
         check_at_least(parser, args, 1, "train_tasks")
+    if any(k < 0 for k in args.prior_segments) or len(set(args.prior_segments)) != len(
+            args.prior_segments):
+        parser.error(f"--prior-segments must be distinct values >= 0, got {args.prior_segments}")
+    segments = tuple(k or None for k in args.prior_segments)
     check_exports(parser, args.exports)
     loaded = [(export, load_export(export)) for export in args.exports]  # all checked first
 
@@ -139,7 +158,7 @@ def main(argv=None) -> None:
     for export, agent_loaded in loaded:
         key, k = jax.random.split(key)
         agent = measure(export, agent_loaded, args.train_tasks, args.test_tasks, args.trials,
-                        args.trajectories, args.modes, k)
+                        args.trajectories, args.modes, k, segments)
         result["agents"].append(agent)
         shown = sorted({k for k in (1, 2, 5, args.trajectories) if k <= args.trajectories})
         for mode, sets in agent["modes"].items():

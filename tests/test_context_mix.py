@@ -217,3 +217,25 @@ def test_train_variant_records_provenance_once_the_loop_accepts_the_run_dir(env,
         train_variant(env, config, 1, tasks, lambda line: None, run_dir=where,
                       provenance={**header, "device": "GPU B", "command": "second"})
     assert run_provenance(where)["command"] == "first"
+
+
+def test_prior_segments_redraw_z_in_the_first_trajectory_only(trained):
+    """``prior_segment``: the z ~ prior trajectory is split into legs with a new prior z
+    each; no posterior update more, nothing changes before the first redraw or after the
+    first trajectory's draws, and bad values are refused."""
+    env = PointGoalEnv(PointConfig(success_radius=1e-9))  # never succeeds: 20-step trajectories
+    trainer = make_trainer(env, TINY, env.tasks(TINY.num_train_tasks))
+    tasks, key = jnp.asarray(env.tasks(3)), jax.random.PRNGKey(2)
+    plain = adapt(trainer, trained, tasks, key, 40, "trajectory", 2)
+    legs = adapt(trainer, trained, tasks, key, 40, "trajectory", 2, prior_segment=5)
+    np.testing.assert_array_equal(legs.posterior_updates, plain.posterior_updates)
+    assert not np.allclose(legs.returns, plain.returns)  # other z, other moves
+    # the first 5 steps act on the same z ~ prior: the same steps, the same return
+    first5 = [adapt(trainer, trained, tasks, key, 5, "trajectory", 2, prior_segment=k).returns
+              for k in (None, 5)]
+    np.testing.assert_allclose(first5[0], first5[1], rtol=1e-6)
+    for bad in (0, -2, True, 2.5):
+        with pytest.raises(ValueError, match="prior_segment must be"):
+            adapt(trainer, trained, tasks, key, 10, "trajectory", 2, prior_segment=bad)
+    with pytest.raises(ValueError, match="mode 'single' has none"):
+        adapt(trainer, trained, tasks, key, 10, "single", 2, prior_segment=5)

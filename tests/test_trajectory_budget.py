@@ -24,16 +24,22 @@ def test_bad_inputs(tmp_path):
         main([str(tmp_path), "--train-tasks", "0", "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--modes", "both", "--out", str(tmp_path / "x.json")])
+    for segments in (["-1"], ["10", "10"]):
+        with pytest.raises(SystemExit):
+            main([str(tmp_path), "--prior-segments", *segments, "--out", str(tmp_path / "x.json")])
 
 
 @pytest.mark.slow
 def test_small_run(camera_export, tmp_path):
     out = tmp_path / "budget.json"
     main([camera_export, "--trajectories", "2", "--trials", "2", "--test-tasks", "1",
-          "--train-tasks", "1", "--out", str(out), "--plot", str(tmp_path / "budget.png")])
+          "--train-tasks", "1", "--prior-segments", "0", "5", "--out", str(out),
+          "--plot", str(tmp_path / "budget.png")])
     agent = json.loads(out.read_text())["agents"][0]
     assert agent["steps"] == 2 * agent["episode_length"]
-    for mode in ("single", "trajectory"):
+    assert agent["modes"]["trajectory"]["prior_segment"] is None
+    assert agent["modes"]["trajectory_seg5"]["prior_segment"] == 5
+    for mode in ("single", "trajectory", "trajectory_seg5"):
         curve = agent["modes"][mode]["test"]["within_trajectories"]
         assert len(curve) == 2 and curve[0] <= curve[1]  # a success stays one
         assert agent["modes"][mode]["test"]["trials"] == 2

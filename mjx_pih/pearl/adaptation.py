@@ -5,6 +5,12 @@
   resampled;
 * single-transition: the posterior is recomputed (and z resampled) after every step.
 
+``prior_segment=k`` (trajectory-based only) draws a new z from the prior every k steps of the
+first trajectory, so that trajectory explores k-step legs towards several places, not one
+line; the posterior still comes after the trajectory. A deviation from PEARL's one z per
+trajectory, measured in ``benchmarks.trajectory_budget`` (docs/decisions.md, "Prior
+trajectory in segments").
+
 Actions are sampled from the policy by default, as in collection; ``deterministic=True`` takes
 its mean. Measured on CPSH (``benchmarks/results/archive/train_pearl_mp_cpu_kl0001.json``): the same
 MP agent succeeds in 79 % of training-task trials with sampled actions and 7.5 % with its
@@ -54,7 +60,7 @@ class AdaptationResult(NamedTuple):
 def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: str,
           trials_per_task: int = 1, deterministic=False, variant=None,
           trajectories: int | None = None,
-          context_source: str = "motion") -> AdaptationResult:
+          context_source: str = "motion", prior_segment: int | None = None) -> AdaptationResult:
     """Run ``trials_per_task`` adaptation trials of ``steps`` cumulative steps per task.
 
     ``variant``: None for ``trainer.config.variant``, or a context variant's name or code
@@ -64,13 +70,16 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     no success; None: all ``steps`` count. ``steps`` ≥ trajectories · episode length lets
     every trial reach its last trajectory's end.
     ``context_source``: 'motion' (the variant's context, ``params["encoder"]``) or 'force'
-    (f in place of m, ``params["force_encoder"]``)."""
+    (f in place of m, ``params["force_encoder"]``).
+    ``prior_segment``: trajectory mode, a new z ~ prior every that many steps of the first
+    trajectory (None: one z, PEARL's)."""
     variant = trainer.config.variant if variant is None else variant
     tasks = check_batch(trainer.env.config, tasks)  # bad input named before anything else
     if mode not in MODES:
         raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
     if trajectories is not None and trajectories < 1:
         raise ValueError(f"trajectories must be >= 1 or None, got {trajectories}")
+    check_prior_segment(prior_segment, mode)
     use_force = check_context_source(context_source) == "force"
     if use_force and FORCE_ENCODER not in params:
         raise ValueError(f"context_source='force' needs params[{FORCE_ENCODER!r}] "
@@ -115,6 +124,11 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         update = update & config.use_context & active
         post = product_of_gaussians(f_mean, f_var, mask)
         z = jnp.where(update[:, None], sample(k_z, post), z)
+        if prior_segment is not None:  # (a Python branch: the default draws stay as they were)
+            redraw = ((ended == 0) & ((t + 1) % prior_segment == 0) & ~update
+                      & config.use_context)
+            z = jnp.where(redraw[:, None],
+                          sample(jax.random.fold_in(k_z, 1), prior(latent, (n,))), z)
         post_var = jnp.where(update[:, None], post.variance, post_var)
         solved = (nxt.info["success"] > 0) & (first_success == NEVER) & active
         first_success = jnp.where(solved, t + 1, first_success)
@@ -129,6 +143,17 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     (_, _, _, _, first_success, updates, returns, post_var, ended), _ = jax.lax.scan(
         body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))
     return AdaptationResult(first_success, updates, returns, jnp.sqrt(post_var), ended)
+
+
+def check_prior_segment(prior_segment: int | None, mode: str) -> None:
+    """``prior_segment`` is None or an int >= 1, and only for trajectory-based adaptation."""
+    if prior_segment is None:
+        return
+    if isinstance(prior_segment, bool) or not isinstance(prior_segment, int) or prior_segment < 1:
+        raise ValueError(f"prior_segment must be an int >= 1 or None, got {prior_segment!r}")
+    if mode != "trajectory":
+        raise ValueError(f"prior_segment splits the z ~ prior trajectory of trajectory-based "
+                         f"adaptation; mode {mode!r} has none")
 
 
 def success_curve(result: AdaptationResult, steps: int) -> jax.Array:
