@@ -1,5 +1,6 @@
 """Export + NumPy runner: parity with JAX, no jax at run time, bad exports, safety fuzz."""
 
+import itertools
 import json
 import os
 import shutil
@@ -121,6 +122,26 @@ def test_adapter_modes_update_at_stated_moments(exported):
             o = np.full(3, 1e-3 * t)
             ad.observe(o, ad.act(o), o, 1e-3, episode_ended=t in (1, 4))
         assert ad.updates == expected
+
+
+def test_prior_segments_redraw_z_in_the_first_trajectory_only(exported):
+    """``prior_segment=2``: the z ~ prior of the first trajectory is redrawn after moves 2 and
+    4 (still from the prior: no posterior update), and never after that trajectory ended."""
+    _, _, out, _ = exported
+    policy = PearlPolicy.load(out)
+    ad = Adapter(policy, "trajectory", seed=3, prior_segment=2)
+    o = np.full(3, 1e-3)
+    zs = [ad.z.copy()]
+    for t in range(8):
+        ad.observe(o, ad.act(o), o, 1e-3, episode_ended=t == 4)
+        zs.append(ad.z.copy())
+    changed = [not np.array_equal(a, b) for a, b in itertools.pairwise(zs)]
+    # after moves 1..8: redraws after 2 and 4, the posterior's z after 5 (the end), then none
+    assert changed == [False, True, False, True, True, False, False, False]
+    assert ad.updates == 1 and ad.prior_moves == 4
+    for bad, mode in ((0, "trajectory"), (True, "trajectory"), (2, "single")):
+        with pytest.raises(ValueError, match="prior_segment"):
+            Adapter(policy, mode, prior_segment=bad)
 
 
 def test_uninformative_transitions_stay_out_of_the_context(exported):

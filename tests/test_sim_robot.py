@@ -304,6 +304,21 @@ def test_deploy_cli_runs_without_jax(exported, tmp_path):
     assert summed["detected"]["steps"] + summed["missed"]["steps"] == steps
 
 
+def test_deploy_cli_prior_segment(exported, tmp_path, capsys):
+    """``--prior-segment`` runs with ``--mode trajectory`` and is recorded; elsewhere it is
+    refused before any robot is made."""
+    from mjx_pih.deploy import cli
+
+    out = tmp_path / "deploy.json"
+    assert cli.main([exported, "--mode", "trajectory", "--prior-segment", "3", "--episodes",
+                     "1", "--steps", "8", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["prior_segment"] == 3 and summary["mode"] == "trajectory"
+    assert cli.main([exported, "--prior-segment", "3", "--quiet"]) == 2
+    assert "mode 'single' has none" in capsys.readouterr().err
+    assert cli.main([exported, "--mode", "trajectory", "--prior-segment", "0", "--quiet"]) == 2
+
+
 def test_training_camera_model_sees_what_the_detector_sees():
     # The camera m the agent trains with (mjx_pih.camera) must miss the hole in the frames
     # where the OpenCV detector misses it, or deployment meets gaps it never trained on.

@@ -146,6 +146,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="when the posterior is updated: after every step or after each "
                              "trajectory (default: single; trajectory for an OP export, "
                              "whose sparse-success procedure needs it)")
+    parser.add_argument("--prior-segment", type=int, default=None, metavar="K",
+                        help="--mode trajectory: a new z ~ prior every K moves of the first "
+                             "trajectory (default: one z, PEARL's)")
     parser.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0)
     parser.add_argument("--force-limit", type=positive_float(MAX_FORCE_N), default=30.0,
                         help="N")
@@ -294,7 +297,7 @@ def main(argv=None, make_robot=None) -> int:
     from mjx_pih.deploy import export_format
     from mjx_pih.deploy.ood import OODAdapter
     from mjx_pih.deploy.robot import SafeRobot, SafetyStop
-    from mjx_pih.deploy.runner import PearlPolicy
+    from mjx_pih.deploy.runner import Adapter, PearlPolicy, check_prior_segment
     from mjx_pih.deploy.session import (
         check_deployable,
         check_sensors,
@@ -312,6 +315,10 @@ def main(argv=None, make_robot=None) -> int:
         sparse = uses_sparse_reward(manifest)
         mode = args.mode or ("trajectory" if sparse else "single")
         check_deployable(manifest, mode)
+        check_prior_segment(args.prior_segment, mode)
+        if args.ood and args.prior_segment is not None:
+            raise ValueError("--ood explores with its own procedure: --prior-segment is for "
+                             "--mode trajectory")
         force = manifest["sensor"] == "force"
         camera = not (force or sparse)  # what else the context needs: the pose only
         if force and (args.privileged_m or args.frames):
@@ -383,7 +390,8 @@ def main(argv=None, make_robot=None) -> int:
             on_step = _step_printer(args, episode, sparse, force)
             trial_seed = args.seed * 1000 + episode
             adapter = (OODAdapter(policy, ood_config, setup.episode_length, seed=trial_seed)
-                       if ood_config is not None else None)
+                       if ood_config is not None else
+                       Adapter(policy, mode, seed=trial_seed, prior_segment=args.prior_segment))
             try:
                 result = run_trial(policy, safe, setup, mode, args.steps, seed=trial_seed,
                                    on_step=on_step, motion=motion, missed=missed,
@@ -395,7 +403,7 @@ def main(argv=None, make_robot=None) -> int:
                 print(f"  SAFETY STOP: {err}", flush=True)
             results.append(result)
             stops.append(stop)
-            mean_paths.append(None if adapter is None else
+            mean_paths.append(None if ood_config is None else
                               np.asarray(adapter.mean_path).tolist())
             print(f"episode {episode + 1}/{args.episodes}: hole ({task[0] / MM:+.2f}, "
                   f"{task[1] / MM:+.2f}) mm  {'success' if result.success else 'FAILED'} after "
@@ -437,6 +445,7 @@ def main(argv=None, make_robot=None) -> int:
         "tasks": None if ood_config is not None else args.tasks,
         "episodes": len(results),
         "steps": args.steps, "mode": None if ood_config is not None else mode,
+        "prior_segment": args.prior_segment,
         "seed": args.seed,
         "motion": "F/T" if force else "sparse success r" if sparse else motion,
         # the two values of OP's context reward (metres of the trained r), else None

@@ -138,13 +138,30 @@ class PearlPolicy:
         return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape))
 
 
+def check_prior_segment(prior_segment: int | None, mode: str) -> None:
+    """``prior_segment`` is None or an int >= 1, and only for trajectory-based adaptation."""
+    if prior_segment is None:
+        return
+    if isinstance(prior_segment, bool) or not isinstance(prior_segment, int) or prior_segment < 1:
+        raise ValueError(f"prior_segment must be an int >= 1 or None, got {prior_segment!r}")
+    if mode != "trajectory":
+        raise ValueError(f"prior_segment splits the z ~ prior trajectory of trajectory-based "
+                         f"adaptation; mode {mode!r} has none")
+
+
 class Adapter:
-    """Keeps the context of one robot episode sequence and the current z (host-side state)."""
+    """Keeps the context of one robot episode sequence and the current z (host-side state).
+
+    ``prior_segment=k`` (trajectory mode): a new z ~ prior every k moves of the first
+    trajectory, as ``mjx_pih.pearl.adaptation.adapt``'s."""
 
     def __init__(self, policy: PearlPolicy, mode: str = "single", seed: int = 0,
-                 sample_z: bool = True, sample_actions: bool = True):
+                 sample_z: bool = True, sample_actions: bool = True,
+                 prior_segment: int | None = None):
         if mode not in MODES:
             raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+        check_prior_segment(prior_segment, mode)
+        self.prior_segment, self.prior_moves = prior_segment, 0
         self.policy, self.mode, self.sample_z = policy, mode, sample_z
         self.sample_actions = sample_actions
         self.rng = np.random.default_rng(seed)
@@ -184,3 +201,7 @@ class Adapter:
                 np.reshape(self.factor_vars, (-1, latent)))
             self.z = self._draw()
             self.updates += 1
+        elif self.prior_segment is not None and self.updates == 0:  # still the prior's
+            self.prior_moves += 1
+            if self.prior_moves % self.prior_segment == 0:
+                self.z = self._draw()

@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mjx_pih.deploy.runner import check_prior_segment
 from mjx_pih.pearl.context import context_features
 from mjx_pih.pearl.force_context import (
     FORCE_ENCODER,
@@ -143,17 +144,6 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     (_, _, _, _, first_success, updates, returns, post_var, ended), _ = jax.lax.scan(
         body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))
     return AdaptationResult(first_success, updates, returns, jnp.sqrt(post_var), ended)
-
-
-def check_prior_segment(prior_segment: int | None, mode: str) -> None:
-    """``prior_segment`` is None or an int >= 1, and only for trajectory-based adaptation."""
-    if prior_segment is None:
-        return
-    if isinstance(prior_segment, bool) or not isinstance(prior_segment, int) or prior_segment < 1:
-        raise ValueError(f"prior_segment must be an int >= 1 or None, got {prior_segment!r}")
-    if mode != "trajectory":
-        raise ValueError(f"prior_segment splits the z ~ prior trajectory of trajectory-based "
-                         f"adaptation; mode {mode!r} has none")
 
 
 def success_curve(result: AdaptationResult, steps: int) -> jax.Array:
