@@ -219,6 +219,47 @@ def test_train_variant_records_provenance_once_the_loop_accepts_the_run_dir(env,
     assert run_provenance(where)["command"] == "first"
 
 
+@pytest.mark.parametrize("k, ends", [(2, (4, 9)), (3, (5, 11)), (5, (2, 9))])
+def test_prior_redraw_schedule_is_the_runners(k, ends):
+    """The JAX loop's redraw steps (``prior_redraw``) are the NumPy Adapter's: after moves
+    k, 2k, ... of the first trajectory, not on its last move (a multiple of k or not, the
+    posterior's z comes then), never later."""
+    from mjx_pih.deploy.runner import Adapter
+    from mjx_pih.pearl.adaptation import prior_redraw
+
+    steps = 14
+    ended = np.cumsum([0] + [t in ends for t in range(steps - 1)])  # ended before step t
+    update = np.array([t in ends for t in range(steps)])
+    jax_steps = [t for t in range(steps)
+                 if bool(prior_redraw(jnp.int32(t), jnp.int32(ended[t]), update[t], k))]
+    expected = [t for t in range(ends[0]) if (t + 1) % k == 0]
+    assert jax_steps == expected
+    policy = _RunnerStub()
+    ad = Adapter(policy, "trajectory", seed=1, prior_segment=k)
+    changed = []
+    for t in range(steps):
+        before = ad.z.copy()
+        ad.observe(None, None, None, 0.0, episode_ended=bool(update[t]))
+        if not np.array_equal(before, ad.z) and not update[t]:
+            changed.append(t)
+    assert changed == jax_steps
+
+
+class _RunnerStub:
+    """The runner Adapter's view of a policy: a 2-D latent and a unit factor per move."""
+
+    latent_size = 2
+
+    def context_features(self, *args):
+        return None
+
+    def encode(self, features):
+        return np.zeros(2), np.ones(2)
+
+    def posterior(self, means, variances):
+        return means.mean(axis=0), np.full(2, 0.5)
+
+
 def test_prior_segments_redraw_z_in_the_first_trajectory_only(trained):
     """``prior_segment``: the z ~ prior trajectory is split into legs with a new prior z
     each; no posterior update more, nothing changes before the first redraw or after the

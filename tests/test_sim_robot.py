@@ -314,9 +314,17 @@ def test_deploy_cli_prior_segment(exported, tmp_path, capsys):
                      "1", "--steps", "8", "--quiet", "--out", str(out)]) == 0
     summary = json.loads(out.read_text())
     assert summary["prior_segment"] == 3 and summary["mode"] == "trajectory"
-    assert cli.main([exported, "--prior-segment", "3", "--quiet"]) == 2
+    made = []
+    robot = lambda *a, **k: made.append(a)
+    assert cli.main([exported, "--prior-segment", "3", "--quiet"], make_robot=robot) == 2
     assert "mode 'single' has none" in capsys.readouterr().err
-    assert cli.main([exported, "--mode", "trajectory", "--prior-segment", "0", "--quiet"]) == 2
+    assert cli.main([exported, "--mode", "trajectory", "--prior-segment", "0", "--quiet"],
+                    make_robot=robot) == 2
+    assert "prior_segment must be an int >= 1" in capsys.readouterr().err
+    assert cli.main([exported, "--ood", "--prior-segment", "3", "--quiet"],
+                    make_robot=robot) == 2
+    assert "--ood explores with its own procedure" in capsys.readouterr().err
+    assert made == []  # every refusal came before a robot
 
 
 def test_training_camera_model_sees_what_the_detector_sees():

@@ -15,7 +15,7 @@ def test_within_trajectories_by_hand():
     assert within_trajectories(first, 50, 3) == [2 / 6, 4 / 6, 5 / 6]
 
 
-def test_bad_inputs(tmp_path):
+def test_bad_inputs(tmp_path, capsys):
     with pytest.raises(SystemExit):  # not an export directory
         main([str(tmp_path), "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):
@@ -24,9 +24,11 @@ def test_bad_inputs(tmp_path):
         main([str(tmp_path), "--train-tasks", "0", "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--modes", "both", "--out", str(tmp_path / "x.json")])
+    capsys.readouterr()
     for segments in (["-1"], ["10", "10"]):
         with pytest.raises(SystemExit):
             main([str(tmp_path), "--prior-segments", *segments, "--out", str(tmp_path / "x.json")])
+        assert "--prior-segments must be distinct values >= 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow

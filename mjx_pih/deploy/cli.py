@@ -315,10 +315,10 @@ def main(argv=None, make_robot=None) -> int:
         sparse = uses_sparse_reward(manifest)
         mode = args.mode or ("trajectory" if sparse else "single")
         check_deployable(manifest, mode)
-        check_prior_segment(args.prior_segment, mode)
         if args.ood and args.prior_segment is not None:
             raise ValueError("--ood explores with its own procedure: --prior-segment is for "
                              "--mode trajectory")
+        check_prior_segment(args.prior_segment, mode)
         force = manifest["sensor"] == "force"
         camera = not (force or sparse)  # what else the context needs: the pose only
         if force and (args.privileged_m or args.frames):

@@ -126,8 +126,7 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
         post = product_of_gaussians(f_mean, f_var, mask)
         z = jnp.where(update[:, None], sample(k_z, post), z)
         if prior_segment is not None:  # (a Python branch: the default draws stay as they were)
-            redraw = ((ended == 0) & ((t + 1) % prior_segment == 0) & ~update
-                      & config.use_context)
+            redraw = prior_redraw(t, ended, update, prior_segment) & config.use_context
             z = jnp.where(redraw[:, None],
                           sample(jax.random.fold_in(k_z, 1), prior(latent, (n,))), z)
         post_var = jnp.where(update[:, None], post.variance, post_var)
@@ -144,6 +143,13 @@ def adapt(trainer, params, tasks: jax.Array, key: jax.Array, steps: int, mode: s
     (_, _, _, _, first_success, updates, returns, post_var, ended), _ = jax.lax.scan(
         body, init, (jnp.arange(steps), jax.random.split(k_scan, steps)))
     return AdaptationResult(first_success, updates, returns, jnp.sqrt(post_var), ended)
+
+
+def prior_redraw(t, ended, update, prior_segment: int):
+    """Whether step ``t`` (0-based, cumulative) draws a new z ~ prior: after every
+    ``prior_segment``-th move of the first trajectory (``ended == 0`` trajectories ended
+    before this step), never on a step whose posterior update draws z anyway."""
+    return (ended == 0) & ((t + 1) % prior_segment == 0) & ~update
 
 
 def success_curve(result: AdaptationResult, steps: int) -> jax.Array:
