@@ -73,6 +73,9 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--mode", choices=["single", "trajectory"], default=None,
                         help="default: mjx-pih-deploy's (single; trajectory for an OP export)")
+    parser.add_argument("--prior-segment", type=int, default=None, metavar="K",
+                        help="--mode trajectory: a new z ~ prior every K moves of the first "
+                             "trajectory (mjx-pih-deploy's --prior-segment)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--privileged-m", action="store_true",
                         help="diagnosis: m from the true hole instead of the camera")
@@ -80,8 +83,8 @@ def main(argv=None) -> int:
                         help="camera m with a feature missed: 0 terms, or kept out of the context "
                              "(auto: zero for camera-m agents, else skip)")
     parser.add_argument("--shape", default="CPSH",
-                        help="the simulated robot's peg and hole (mjx_pih.deploy.shapes; camera "
-                             "m where the detector finds the hole: CPSH, CPSH-L, GPGH)")
+                        help="the simulated robot's peg and hole (mjx_pih.deploy.shapes: CPSH, "
+                             "CPSH-L, GPGH, GPCS)")
     parser.add_argument("--allow-unsigned", action="store_true",
                         help="run an export of a format before manifests were signed")
     parser.add_argument("--commit", default=default_commit())
@@ -97,6 +100,8 @@ def main(argv=None) -> int:
                                "--seed", str(args.seed), "--shape", args.shape,
                                "--quiet", "--out", path]
                               + (["--mode", args.mode] if args.mode else [])
+                              + (["--prior-segment", str(args.prior_segment)]
+                                 if args.prior_segment is not None else [])
                               # camera m only: an OP export refuses a --missed-m of its own
                               + (["--missed-m", args.missed_m] if args.missed_m != "auto"
                                  else [])

@@ -266,3 +266,21 @@ def test_deploy_sim_records_op_on_a_gear_shape_for_the_figure(op_export, tmp_pat
     assert skipped == []
     assert sorted((r.agent, r.shape, r.tasks, r.budget, len(r.episodes)) for r in runs) == [
         ("OP", "GPGH", "test", 3, 2), ("OP", "GPGH", "train", 3, 2)]
+
+
+def test_deploy_sim_passes_the_prior_segment_on(op_export, tmp_path, monkeypatch):
+    """``--prior-segment`` reaches mjx-pih-deploy (its summaries record it); without it, no
+    flag is passed."""
+    from benchmarks import deploy_sim
+
+    seen = []
+    real = deploy_sim.cli.main
+    monkeypatch.setattr(deploy_sim.cli, "main", lambda argv: seen.append(argv) or real(argv))
+    out = tmp_path / "op.json"
+    assert deploy_sim.main([op_export, "--episodes", "1", "--steps", "3", "--mode",
+                            "trajectory", "--prior-segment", "2", "--out", str(out)]) == 0
+    summaries = json.loads(out.read_text())["summaries"]
+    assert [s["prior_segment"] for s in summaries.values()] == [2, 2]
+    assert deploy_sim.main([op_export, "--episodes", "1", "--steps", "3", "--out",
+                            str(out)]) == 0
+    assert "--prior-segment" not in seen[-1]
