@@ -322,3 +322,15 @@ def test_gear_peg_resting_on_the_hole_edges_reads_a_quiet_torque(robots, monkeyp
     monkeypatch.setattr(shapes, "TIMESTEP_DIVISOR", 1)
     coarse = _rest_torques(SimRobot(ENV, seed=0, render=False, shape="GPGH"), points)
     assert coarse.max() > 5.0, coarse.max()
+
+
+def test_robot_geometry_names_the_shaft_only_on_gpcs():
+    """Each scene's geometry is its sizes; GPCS adds the shaft the detector looks for, and the
+    simulated robot carries exactly that geometry."""
+    for name in NAMES:
+        geometry = shapes.robot_geometry(shapes.scene_config(ENV, name), name)
+        assert geometry == SimRobot(ENV, render=False, shape=name).geometry
+        assert (geometry.shaft_radius_mm is not None) == (name == "GPCS")
+    gpcs = shapes.robot_geometry(ENV, "GPCS")
+    assert gpcs.shaft_radius_mm == shapes.GPCS().shaft_radius_mm
+    assert gpcs.peg_outer_radius_mm == pytest.approx(shapes.GPCS().outer_radius_mm(ENV))

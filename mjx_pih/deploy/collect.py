@@ -12,9 +12,10 @@ its task (``context_batch`` actual-context transitions drawn from the task's pri
 m is, by ``motion``, the privileged m from the robot's true hole (``privileged_motion_terms``,
 summed over axes, as the env's ``motion_to_hole``; a simulated robot) or camera m from the
 wrist images before and after each move (``session.CameraSense``), as the paper collected on
-its real robot (the detector finds a hole, or GPCS's shaft: ``vision``). A move whose features were missed is handled as deployment handles it
-for this teacher (``session.missed_m_for``): for a teacher trained on privileged m it has no
-camera m, stays in the alternative context (f is read every move) and is marked unknown in
+its real robot (the detector finds a hole, or GPCS's shaft: ``vision``). A move whose
+features were missed is handled as deployment handles it for this teacher
+(``session.missed_m_for``): for a teacher trained on privileged m it has no camera m, stays
+in the alternative context (f is read every move) and is marked unknown in
 ``RobotCollection.known``, so the teacher's posteriors leave it out; a camera-m teacher was
 trained on 0 terms for it, so it is known with those.
 

@@ -45,7 +45,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from mjx_pih.deploy.robot import tip_rule
+from mjx_pih.deploy.robot import RobotGeometry, tip_rule
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.insertion import CONTACT_GIVE_MM
 from mjx_pih.insertion import inserted as cpsh_inserted
@@ -279,6 +279,18 @@ def scene_config(config: EnvConfig, shape: str | Shape = "CPSH") -> EnvConfig:
     with its peg, hole and camera mount (``SquarePeg.scene_config``)."""
     shape = shape_named(shape)
     return shape.scene_config(config) if isinstance(shape, SquarePeg) else config
+
+
+def robot_geometry(config: EnvConfig, shape: str | Shape = "CPSH") -> RobotGeometry:
+    """What the session and the detector must know of the shape's scene (``config``: the
+    scene's, ``scene_config``): its sizes and tip rule, and for GPCS the shaft the detector
+    finds instead of an opening."""
+    shape = shape_named(shape)
+    geometry = RobotGeometry.from_env_config(config)
+    if isinstance(shape, GPCS):
+        geometry = dataclasses.replace(geometry, shaft_radius_mm=shape.shaft_radius_mm,
+                                       peg_outer_radius_mm=shape.outer_radius_mm(config))
+    return geometry
 
 
 def shape_named(shape: str | Shape) -> Shape:

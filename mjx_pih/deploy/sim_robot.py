@@ -14,7 +14,6 @@ Needs mujoco (and the runner needs numpy); not jax.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import mujoco
@@ -22,7 +21,7 @@ import numpy as np
 
 from mjx_pih import geometry
 from mjx_pih.deploy import shapes
-from mjx_pih.deploy.robot import SENSORS, RobotGeometry
+from mjx_pih.deploy.robot import SENSORS
 from mjx_pih.env_config import EnvConfig
 from mjx_pih.force_torque import ft_reading, ft_std
 
@@ -60,11 +59,7 @@ class SimRobot:
         self.dims = self.config.action_size
         # Without a renderer there is no camera: F/T only (``robot.Robot.sensors``).
         self.sensors = frozenset(SENSORS if render else ("force",))
-        self.geometry = RobotGeometry.from_env_config(self.config)
-        if isinstance(self.shape, shapes.GPCS):  # the detector's target is the shaft
-            self.geometry = dataclasses.replace(
-                self.geometry, shaft_radius_mm=self.shape.shaft_radius_mm,
-                peg_outer_radius_mm=self.shape.outer_radius_mm(self.config))
+        self.geometry = shapes.robot_geometry(self.config, self.shape)
         self.task = np.zeros(3)
         self.focal = 0.0
         self.reset(np.zeros(3))
